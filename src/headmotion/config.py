@@ -1,0 +1,561 @@
+"""The validated configuration tree: every number the simulator, controller and analysis use.
+
+One pydantic v2 model, stored as TOML. Unknown keys are rejected. Every field carries its unit
+and its source (an equation or table of the paper, or an assumption explained in
+``docs/assumptions.md``), and ``headmotion config show`` prints both as comments.
+
+Two presets exist:
+
+``paper`` (the default)
+    A digital twin of the paper's mock-up: the published gains and models plus friction, sensor
+    noise and resolution, one-sided contact and a membrane that differs from the nominal model.
+``ideal``
+    A linear version of the same loop: no friction and no friction compensation, no sliding-mode
+    term, no noise or quantisation, a membrane equal to P_fn, no contact loss and no saturation.
+    Its sine responses equal the frequency-domain prediction.
+
+Examples
+--------
+>>> from headmotion.config import load_config
+>>> config = load_config(preset="ideal")
+>>> config.force_controller.kp_mm_per_n
+0.58
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import tomlkit
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from headmotion.errors import UserError
+
+PresetName = Literal["paper", "ideal"]
+PRESET_NAMES: tuple[str, ...] = ("paper", "ideal")
+
+
+def param(default: Any, unit: str, source: str, description: str, **constraints: Any) -> Any:
+    """A config field with its unit and its source recorded for ``config show``."""
+    return Field(
+        default,
+        description=description,
+        json_schema_extra={"unit": unit, "source": source},
+        **constraints,
+    )
+
+
+class Section(BaseModel):
+    """A config section: unknown keys are errors and values are immutable once validated."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=True)
+
+
+def _finite(name: str, value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+class SimulationConfig(Section):
+    """Sampling and integration of the closed loop."""
+
+    control_period_s: float = param(
+        0.001, "s", "assumption A1", "controller sample time Ts", gt=0.0, le=0.1
+    )
+    plant_substeps: int = param(
+        10, "-", "assumption A1", "plant integration sub-steps per control period", ge=1, le=1000
+    )
+    seed: int = param(1, "-", "assumption", "seed of the sensor-noise streams", ge=0)
+
+    @field_validator("control_period_s")
+    @classmethod
+    def _period_finite(cls, value: float) -> float:
+        return _finite("control_period_s", value)
+
+
+class StageConfig(Section):
+    """The USM stage: P_m(s) = gain / (s (s + pole)) mm/V, with friction and limits."""
+
+    gain_mm_per_v_s2: float = param(
+        2000.0, "mm/(V s^2)", "assumption A2", "numerator b of P_m(s) = b/(s(s+a))", gt=0.0
+    )
+    pole_rad_s: float = param(
+        500.0, "rad/s", "assumption A2", "stage lag pole a of P_m(s) = b/(s(s+a))", ge=0.0
+    )
+    coulomb_forward_v: float = param(
+        0.40,
+        "V",
+        "assumption A3",
+        "Coulomb friction moving toward the patient (x increasing)",
+        ge=0,
+    )
+    coulomb_backward_v: float = param(
+        0.50, "V", "assumption A3", "Coulomb friction moving away from the patient", ge=0.0
+    )
+    static_forward_v: float = param(
+        0.48, "V", "assumption A3", "breakaway (static) friction toward the patient", ge=0.0
+    )
+    static_backward_v: float = param(
+        0.60, "V", "assumption A3", "breakaway (static) friction away from the patient", ge=0.0
+    )
+    stribeck_velocity_mm_s: float = param(
+        0.05, "mm/s", "assumption A3", "Stribeck velocity of the static-to-Coulomb decay", gt=0.0
+    )
+    viscous_v_s_per_mm: float = param(
+        0.0, "V s/mm", "assumption A3", "viscous friction beyond the modelled pole", ge=0.0
+    )
+    command_limit_v: float = param(
+        10.0, "V", "assumption A4", "symmetric saturation of the stage command u", gt=0.0
+    )
+    travel_min_mm: float = param(-10.0, "mm", "assumption A4", "lower end of stage travel")
+    travel_max_mm: float = param(10.0, "mm", "assumption A4", "upper end of stage travel")
+
+    @model_validator(mode="after")
+    def _check(self) -> StageConfig:
+        if not self.travel_min_mm < self.travel_max_mm:
+            raise ValueError(
+                f"stage.travel_min_mm = {self.travel_min_mm} must be below "
+                f"stage.travel_max_mm = {self.travel_max_mm}"
+            )
+        for direction in ("forward", "backward"):
+            static = getattr(self, f"static_{direction}_v")
+            coulomb = getattr(self, f"coulomb_{direction}_v")
+            if static < coulomb:
+                raise ValueError(
+                    f"stage.static_{direction}_v = {static} must be at least "
+                    f"stage.coulomb_{direction}_v = {coulomb} (breakaway is never below sliding)"
+                )
+        return self
+
+    @property
+    def has_friction(self) -> bool:
+        """Whether any friction term is non-zero."""
+        return (
+            max(
+                self.coulomb_forward_v,
+                self.coulomb_backward_v,
+                self.static_forward_v,
+                self.static_backward_v,
+            )
+            > 0.0
+        )
+
+
+class MembraneConfig(Section):
+    """The membrane (eardrum or mock PE membrane): F = P_f (x - d), one-sided."""
+
+    nominal_numerator: list[float] = param(
+        [24.27, 35.87], "N/mm", "paper eq. (8)", "numerator of P_fn(s), highest power first"
+    )
+    nominal_denominator: list[float] = param(
+        [1.0, 7.683, 19.0], "-", "paper eq. (8)", "denominator of P_fn(s), highest power first"
+    )
+    stiffness_ratio: float = param(
+        0.8, "-", "assumption A5", "true membrane P_f = ratio * P_fn (DC stiffness ratio)", gt=0.0
+    )
+    damping_scale: float = param(
+        1.0, "-", "assumption A5", "scales the damping term of P_f's denominator", gt=0.0
+    )
+    one_sided: bool = param(
+        True, "-", "design notes", "the tube can push but not pull: F >= 0, contact can be lost"
+    )
+
+    @field_validator("nominal_numerator", "nominal_denominator")
+    @classmethod
+    def _coefficients(cls, value: list[float]) -> list[float]:
+        if not value or not all(math.isfinite(c) for c in value):
+            raise ValueError(f"coefficients must be a non-empty list of finite numbers: {value}")
+        if value[0] == 0.0:
+            raise ValueError(f"the leading coefficient must be non-zero: {value}")
+        return value
+
+    @model_validator(mode="after")
+    def _check(self) -> MembraneConfig:
+        num, den = self.nominal_numerator, self.nominal_denominator
+        if len(den) - len(num) != 1:
+            raise ValueError(
+                "membrane: P_fn must have relative degree 1 (numerator one order below the "
+                f"denominator), got numerator {num} and denominator {den}"
+            )
+        if len(den) > 6:
+            raise ValueError(f"membrane.nominal_denominator: order {len(den) - 1} exceeds 5")
+        if np.any(np.roots(den).real >= 0.0):
+            raise ValueError(f"membrane.nominal_denominator = {den}: P_fn must be stable")
+        if len(num) > 1 and np.any(np.roots(num).real >= 0.0):
+            raise ValueError(
+                f"membrane.nominal_numerator = {num}: P_fn must be minimum phase, "
+                "since the DOB inverts it"
+            )
+        if num[-1] / den[-1] <= 0.0:
+            raise ValueError("membrane: P_fn must have a positive DC stiffness")
+        return self
+
+    @property
+    def nominal_dc_stiffness_n_per_mm(self) -> float:
+        """DC gain of P_fn in N/mm."""
+        return self.nominal_numerator[-1] / self.nominal_denominator[-1]
+
+    def true_coefficients(self) -> tuple[list[float], list[float]]:
+        """Numerator and denominator of the true membrane P_f.
+
+        The DC stiffness is ``stiffness_ratio`` times that of P_fn. The damping scale multiplies
+        the s-coefficient of the denominator (for a second-order P_fn, the damping ratio).
+        """
+        num = [self.stiffness_ratio * c for c in self.nominal_numerator]
+        den = list(self.nominal_denominator)
+        if len(den) >= 2:
+            den[-2] *= self.damping_scale
+        return num, den
+
+
+class ForceSensorConfig(Section):
+    """The force sensor in the tool set."""
+
+    noise_std_n: float = param(
+        0.001, "N", "assumption A6", "white measurement noise, one standard deviation", ge=0.0
+    )
+    resolution_n: float = param(
+        0.0001, "N", "assumption A6", "quantisation step of the force reading (0 = none)", ge=0.0
+    )
+    bias_n: float = param(0.0, "N", "assumption A6", "constant offset of the reading")
+
+
+class EncoderConfig(Section):
+    """The stage's linear encoder."""
+
+    resolution_mm: float = param(
+        0.0001, "mm", "assumption A7", "quantisation step of the position reading (0 = none)", ge=0
+    )
+    noise_std_mm: float = param(
+        0.0, "mm", "assumption A7", "white position noise, one standard deviation", ge=0.0
+    )
+
+
+class MotionControllerConfig(Section):
+    """The composite motion controller of eq. (1): LQR-tuned PID, friction compensation, ASMC."""
+
+    lqr_state_weights: list[float] = param(
+        [25600.0, 1529.0, 0.019073],
+        "-",
+        "assumption A2",
+        "diagonal of the LQR state weight Q for E = [int e, e, de/dt]",
+    )
+    lqr_input_weight: float = param(1.0, "-", "assumption A2", "LQR input weight R", gt=0.0)
+    derivative_filter_s: float = param(
+        0.0,
+        "s",
+        "assumption A8",
+        "time constant of the derivative filter (0 = backward difference)",
+        ge=0.0,
+    )
+    friction_compensation: bool = param(
+        True, "-", "paper eq. (1)", "add the asymmetric Coulomb compensation"
+    )
+    sigma_v: float = param(
+        0.45, "V", "paper eq. (1), assumption A3", "sigma of the Coulomb compensation", ge=0.0
+    )
+    delta_v: float = param(0.05, "V", "paper eq. (1), assumption A3", "delta (asymmetry) term")
+    velocity_filter_s: float = param(
+        0.005, "s", "assumption A8", "low-pass time constant of the velocity estimate", ge=0.0
+    )
+    sign_band_mm_s: float = param(
+        0.05, "mm/s", "assumption A8", "velocity band of the smoothed sign(x_dot)", gt=0.0
+    )
+    sliding_mode: bool = param(True, "-", "paper eq. (1)", "add the adaptive sliding-mode term")
+    adaptive_gain: float = param(
+        2.0, "1/s", "assumption A9", "rho_1, adaptation rate of k_s", ge=0.0
+    )
+    boundary_layer_v: float = param(
+        0.3, "V", "assumption A9", "boundary layer of sign(E^T P B) against chattering", gt=0.0
+    )
+    switching_gain_initial_v: float = param(0.0, "V", "assumption A9", "initial k_s", ge=0.0)
+    switching_gain_max_v: float = param(
+        0.3, "V", "assumption A9", "upper bound of k_s kept by the projection", ge=0.0
+    )
+    projection_width_v: float = param(
+        0.03, "V", "assumption A9", "width of the smooth projection's boundary band", gt=0.0
+    )
+
+    @field_validator("lqr_state_weights")
+    @classmethod
+    def _weights(cls, value: list[float]) -> list[float]:
+        if len(value) != 3 or any(not math.isfinite(w) or w < 0.0 for w in value):
+            raise ValueError(f"must be three finite non-negative weights, got {value}")
+        if value[0] <= 0.0:
+            raise ValueError("the integral-state weight must be positive")
+        return value
+
+    @model_validator(mode="after")
+    def _check(self) -> MotionControllerConfig:
+        if self.switching_gain_initial_v > self.switching_gain_max_v:
+            raise ValueError(
+                "motion_controller.switching_gain_initial_v = "
+                f"{self.switching_gain_initial_v} must not exceed switching_gain_max_v = "
+                f"{self.switching_gain_max_v}"
+            )
+        return self
+
+
+class ForceControllerConfig(Section):
+    """The PIDF force controller of eq. (4)."""
+
+    kp_mm_per_n: float = param(0.58, "mm/N", "paper eq. (4)", "proportional gain K_pf", ge=0.0)
+    ki_mm_per_n_s: float = param(6.72, "mm/(N s)", "paper eq. (4)", "integral gain K_if", ge=0.0)
+    kd_mm_s_per_n: float = param(0.00724, "mm s/N", "paper eq. (4)", "derivative gain K_df", ge=0.0)
+    derivative_filter_s: float = param(
+        0.0171, "s", "paper eq. (4)", "derivative filter time constant T_f", ge=0.0
+    )
+    desired_force_n: float = param(0.04, "N", "paper §4", "desired contact force", gt=0.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> ForceControllerConfig:
+        if self.ki_mm_per_n_s <= 0.0:
+            raise ValueError(
+                f"force_controller.ki_mm_per_n_s = {self.ki_mm_per_n_s} must be > 0: the "
+                "force loop needs integral action to hold the desired force"
+            )
+        return self
+
+
+class DobConfig(Section):
+    """The disturbance observer of eq. (9) with the Q-filter of eq. (10)."""
+
+    natural_frequency_hz: float = param(
+        4.0, "Hz", "paper §4", "natural frequency f_n of Q(s)", gt=0.0
+    )
+    quality_factor: float = param(0.707, "-", "paper §4", "quality factor q of Q(s)", gt=0.0)
+    discretization: Literal["tustin", "zoh"] = param(
+        "tustin", "-", "design notes", "method that turns Q and Q/P_fn into difference equations"
+    )
+    disturbance_bandwidth_hz: float = param(
+        0.1, "Hz", "paper §4 (from ref. [13])", "head-motion bandwidth, for Remark 1", gt=0.0
+    )
+
+    @field_validator("natural_frequency_hz", "quality_factor")
+    @classmethod
+    def _finite_positive(cls, value: float) -> float:
+        return _finite("value", value)
+
+
+class ExperimentConfig(Section):
+    """The paper's sine tests (Tables 1-2, Fig. 5)."""
+
+    frequencies_hz: list[float] = param(
+        [0.05, 0.1, 0.2], "Hz", "paper Tables 1-2", "sine frequencies of the head motion"
+    )
+    amplitudes_mm: list[float] = param(
+        [0.5, 1.0], "mm", "paper Tables 1-2", "sine amplitudes of the head motion"
+    )
+    duration_s: float = param(60.0, "s", "assumption A10", "length of each run", gt=0.0)
+    window_start_s: float = param(
+        20.0, "s", "assumption A10", "start of the steady-state metrics window", ge=0.0
+    )
+    fig5_frequency_hz: float = param(0.1, "Hz", "paper Fig. 5", "sine frequency of Fig. 5", gt=0)
+    fig5_amplitude_mm: float = param(1.0, "mm", "paper Fig. 5", "sine amplitude of Fig. 5", gt=0)
+
+    @field_validator("frequencies_hz", "amplitudes_mm")
+    @classmethod
+    def _positive_list(cls, value: list[float]) -> list[float]:
+        if not value or any(not math.isfinite(v) or v <= 0.0 for v in value):
+            raise ValueError(f"must be a non-empty list of positive finite numbers, got {value}")
+        return value
+
+    @model_validator(mode="after")
+    def _check(self) -> ExperimentConfig:
+        if not self.window_start_s < self.duration_s:
+            raise ValueError(
+                f"experiment.window_start_s = {self.window_start_s} must be below "
+                f"experiment.duration_s = {self.duration_s}"
+            )
+        return self
+
+
+class Config(Section):
+    """The whole configuration tree."""
+
+    preset: str = param("paper", "-", "-", "the preset this configuration starts from")
+    simulation: SimulationConfig = SimulationConfig()
+    stage: StageConfig = StageConfig()
+    membrane: MembraneConfig = MembraneConfig()
+    force_sensor: ForceSensorConfig = ForceSensorConfig()
+    encoder: EncoderConfig = EncoderConfig()
+    motion_controller: MotionControllerConfig = MotionControllerConfig()
+    force_controller: ForceControllerConfig = ForceControllerConfig()
+    dob: DobConfig = DobConfig()
+    experiment: ExperimentConfig = ExperimentConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> Config:
+        nyquist = 0.5 / self.simulation.control_period_s
+        if self.dob.natural_frequency_hz >= nyquist:
+            raise ValueError(
+                f"dob.natural_frequency_hz = {self.dob.natural_frequency_hz} must be below the "
+                f"Nyquist frequency {nyquist:g} Hz of simulation.control_period_s = "
+                f"{self.simulation.control_period_s}"
+            )
+        if self.stage.pole_rad_s * self.simulation.control_period_s > 5.0 * nyquist:
+            raise ValueError("stage.pole_rad_s is too fast for the control period")
+        return self
+
+    @property
+    def control_rate_hz(self) -> float:
+        """Controller sample rate, 1/Ts."""
+        return 1.0 / self.simulation.control_period_s
+
+
+_IDEAL: dict[str, Any] = {
+    "preset": "ideal",
+    "stage": {
+        "coulomb_forward_v": 0.0,
+        "coulomb_backward_v": 0.0,
+        "static_forward_v": 0.0,
+        "static_backward_v": 0.0,
+        "viscous_v_s_per_mm": 0.0,
+        "command_limit_v": math.inf,
+        "travel_min_mm": -math.inf,
+        "travel_max_mm": math.inf,
+    },
+    "membrane": {"stiffness_ratio": 1.0, "damping_scale": 1.0, "one_sided": False},
+    "force_sensor": {"noise_std_n": 0.0, "resolution_n": 0.0, "bias_n": 0.0},
+    "encoder": {"resolution_mm": 0.0, "noise_std_mm": 0.0},
+    "motion_controller": {"friction_compensation": False, "sliding_mode": False},
+}
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": {"preset": "paper"}, "ideal": _IDEAL}
+
+
+def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    merged = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _allowed_keys(loc: tuple[Any, ...]) -> list[str]:
+    model: Any = Config
+    for part in loc[:-1]:
+        field = model.model_fields.get(part)
+        if field is None or not isinstance(field.annotation, type):
+            return []
+        model = field.annotation
+        if not issubclass(model, BaseModel):
+            return []
+    return sorted(model.model_fields)
+
+
+def format_validation_error(error: ValidationError, origin: str = "config") -> str:
+    """Turn the first pydantic error into one line: field, value and what is allowed."""
+    first = error.errors()[0]
+    loc = tuple(first["loc"])
+    field = ".".join(str(p) for p in loc) or "(root)"
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        allowed = ", ".join(_allowed_keys(loc))
+        return f"{origin}: unknown key '{field}' (allowed here: {allowed})"
+    message = str(first["msg"]).removeprefix("Value error, ")
+    if not loc:
+        return f"{origin}: {message}"
+    value = first.get("input")
+    return f"{origin}: {field} = {value!r}: {message}"
+
+
+def preset_dict(preset: str) -> dict[str, Any]:
+    """The raw overrides that define a preset."""
+    if preset not in PRESETS:
+        raise UserError(f"unknown preset '{preset}' (allowed: {', '.join(PRESET_NAMES)})")
+    return copy.deepcopy(PRESETS[preset])
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Read a TOML file, turning every failure into a one-line :class:`UserError`."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"config file {path}: cannot read it ({exc.strerror})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"config file {path}: not valid TOML: {exc}") from None
+
+
+def build_config(data: dict[str, Any], origin: str = "config") -> Config:
+    """Validate a full config dictionary."""
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise UserError(format_validation_error(exc, origin)) from None
+
+
+def load_config(
+    preset: str | None = None,
+    path: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> Config:
+    """Load a preset, then apply a partial TOML file and a dict of overrides on top.
+
+    Parameters
+    ----------
+    preset
+        ``"paper"`` or ``"ideal"``. When omitted, the file's top-level ``preset`` key is used,
+        and ``"paper"`` when there is none.
+    path
+        A partial TOML file whose keys replace those of the preset.
+    overrides
+        A nested dictionary applied last (for programmatic changes).
+
+    Raises
+    ------
+    UserError
+        For an unreadable file, invalid TOML, an unknown key or an invalid value.
+    """
+    file_data: dict[str, Any] = read_toml(Path(path)) if path is not None else {}
+    base_name = preset or str(file_data.get("preset", "paper"))
+    data = _deep_merge(preset_dict(base_name), file_data)
+    data["preset"] = base_name
+    if overrides:
+        data = _deep_merge(data, overrides)
+    origin = f"config file {path}" if path is not None else "config"
+    return build_config(data, origin)
+
+
+def with_overrides(config: Config, overrides: dict[str, Any]) -> Config:
+    """A copy of ``config`` with a nested dictionary of values replaced, re-validated."""
+    return build_config(_deep_merge(config.model_dump(), overrides))
+
+
+def to_toml(config: Config) -> str:
+    """The full config as TOML, with the unit, meaning and source of each key as a comment."""
+    document = tomlkit.document()
+    document.add(tomlkit.comment("headmotion configuration. Units: mm, N, s, V; frequencies Hz."))
+    document.add(
+        tomlkit.comment("Sources: 'paper eq. (n)' or 'assumption An' (docs/assumptions.md).")
+    )
+    document.add(tomlkit.nl())
+    document.add("preset", config.preset)
+    for name in type(config).model_fields:
+        section = getattr(config, name)
+        if not isinstance(section, BaseModel):
+            continue
+        table = tomlkit.table()
+        if section.__doc__:
+            table.comment(section.__doc__.strip().splitlines()[0])
+        for key, sub_field in type(section).model_fields.items():
+            value = getattr(section, key)
+            item = tomlkit.item(value)
+            extra = sub_field.json_schema_extra or {}
+            assert isinstance(extra, dict)
+            item.comment(
+                f"[{extra.get('unit', '-')}] {sub_field.description} ({extra.get('source')})"
+            )
+            table.add(key, item)
+        document.add(name, table)
+    return tomlkit.dumps(document)

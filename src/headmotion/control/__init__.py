@@ -1,0 +1,1 @@
+"""What runs on the device every sample: motion and force controllers, the DOB, the cascade."""

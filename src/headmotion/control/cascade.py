@@ -1,0 +1,150 @@
+"""The force/position cascade of Fig. 3 and its modes.
+
+Every sample:
+
+1. the DOB estimates the head motion, ``d_hat = Q x - Q P_fn^-1 F`` (it runs in every mode, so
+   its estimate is always available and a mode switch starts from a settled observer);
+2. the position reference is
+   * ``none``: the stage is held where it was at the start (no force control),
+   * ``force``: ``x_ref = C_f (F_ref - F)``,
+   * ``force+dob``: ``x_ref = C_f (F_ref - F) + d_hat``;
+   the force controller's output is limited to the stage travel, with anti-windup;
+3. the composite motion controller turns ``x_ref - x`` into the stage command.
+
+:func:`cascade_step` is the one per-sample function used by the simulator and the runtime.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from headmotion.config import Config
+from headmotion.control import dob, motion, pid
+from headmotion.control.dob import DisturbanceObserver
+from headmotion.control.motion import MotionController
+from headmotion.control.pid import PIDF
+
+
+class Mode(enum.IntEnum):
+    """Compensation modes of the cascade."""
+
+    NONE = 0
+    FORCE = 1
+    FORCE_DOB = 2
+
+    @property
+    def label(self) -> str:
+        """The name used on the command line and in outputs."""
+        return MODE_LABELS[self]
+
+    @classmethod
+    def parse(cls, text: str) -> Mode:
+        """A mode from its label (``none``, ``force`` or ``force+dob``)."""
+        for mode, label in MODE_LABELS.items():
+            if text == label:
+                return mode
+        raise ValueError(text)
+
+
+MODE_LABELS = {Mode.NONE: "none", Mode.FORCE: "force", Mode.FORCE_DOB: "force+dob"}
+
+# parameter layout
+FORCE_REFERENCE = 0
+MOTION = 1
+FORCE = MOTION + motion.N_PARAMS
+DOB = FORCE + pid.N_PARAMS
+N_PARAMS = DOB + dob.N_PARAMS
+
+# state layout
+DISTURBANCE_ESTIMATE = 0
+POSITION_REFERENCE = 1
+HOLD_POSITION = 2
+MOTION_STATE = 3
+FORCE_STATE = MOTION_STATE + motion.N_STATE
+DOB_STATE = FORCE_STATE + pid.N_STATE
+N_STATE = DOB_STATE + dob.N_STATE
+
+
+@dataclass(frozen=True)
+class Cascade:
+    """The whole device controller: force PIDF, DOB and composite motion controller."""
+
+    motion_controller: MotionController
+    force_controller: PIDF
+    observer: DisturbanceObserver
+    desired_force: float
+
+    @classmethod
+    def from_config(cls, config: Config) -> Cascade:
+        """The cascade of ``config``."""
+        force = config.force_controller
+        return cls(
+            motion_controller=MotionController.from_config(config),
+            force_controller=PIDF(
+                kp=force.kp_mm_per_n,
+                ki=force.ki_mm_per_n_s,
+                kd=force.kd_mm_s_per_n,
+                tf=force.derivative_filter_s,
+                ts=config.simulation.control_period_s,
+                out_min=config.stage.travel_min_mm,
+                out_max=config.stage.travel_max_mm,
+            ),
+            observer=DisturbanceObserver.from_config(config),
+            desired_force=force.desired_force_n,
+        )
+
+    def params(self) -> NDArray[np.float64]:
+        """The packed parameter vector read by :func:`cascade_step`."""
+        p = np.zeros(N_PARAMS)
+        p[FORCE_REFERENCE] = self.desired_force
+        p[MOTION:FORCE] = self.motion_controller.params()
+        p[FORCE:DOB] = self.force_controller.params()
+        p[DOB:N_PARAMS] = self.observer.params()
+        return p
+
+    def initial_state(self, mode: Mode, position: float, force: float) -> NDArray[np.float64]:
+        """The controller in equilibrium with the stage at rest at ``position`` (mm) reading
+        ``force`` (N), the force error zero and the DOB settled.
+        """
+        state = np.zeros(N_STATE)
+        estimate = self.observer.steady_estimate(position, force)
+        feedforward = estimate if mode == Mode.FORCE_DOB else 0.0
+        error = self.desired_force - force
+        state[DISTURBANCE_ESTIMATE] = estimate
+        state[POSITION_REFERENCE] = position
+        state[HOLD_POSITION] = position
+        state[MOTION_STATE:FORCE_STATE] = self.motion_controller.initial_state(position)
+        state[FORCE_STATE:DOB_STATE] = self.force_controller.initial_state(
+            output=position - feedforward, error=error
+        )
+        state[DOB_STATE:N_STATE] = self.observer.initial_state(position, force)
+        return state
+
+
+@njit(cache=True)
+def cascade_step(
+    p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float, mode: int
+) -> float:
+    """One controller sample from the encoder and force readings: the stage command in V.
+
+    The disturbance estimate and the position reference are left in ``state`` for logging.
+    """
+    estimate = dob.dob_step(p[DOB:N_PARAMS], state[DOB_STATE:N_STATE], position, force)
+    if mode == 0:
+        reference = state[HOLD_POSITION]
+    else:
+        feedforward = estimate if mode == 2 else 0.0
+        reference = pid.pid_step(
+            p[FORCE:DOB], state[FORCE_STATE:DOB_STATE], p[FORCE_REFERENCE] - force, feedforward
+        )
+    command = motion.motion_step(
+        p[MOTION:FORCE], state[MOTION_STATE:FORCE_STATE], reference, position
+    )
+    state[DISTURBANCE_ESTIMATE] = estimate
+    state[POSITION_REFERENCE] = reference
+    return command

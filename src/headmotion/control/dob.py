@@ -1,0 +1,162 @@
+"""The Q-filter of eq. (10) and the disturbance observer of eq. (9).
+
+``D_l_hat = Q(s) X(s) - Q(s) P_fn^-1(s) F(s)``
+
+P_fn^-1 is improper (relative degree -1), so the observer is built as two proper filters, Q and
+Q P_fn^-1 (relative degree 1 for the second-order Q), each discretised once from its continuous
+form (Tustin by default) and run as a packed state-space filter at the control rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+import control as ct
+from headmotion.config import Config
+from headmotion.lti import SS_PARAMS, SS_STATE, Method, StateSpace, packed_state, ss_step
+
+# parameter layout
+Q_FILTER = 0
+Q_INVERSE = SS_PARAMS
+N_PARAMS = 2 * SS_PARAMS
+
+# state layout
+Q_FILTER_STATE = 0
+Q_INVERSE_STATE = SS_STATE
+N_STATE = 2 * SS_STATE
+
+
+@dataclass(frozen=True)
+class QFilter:
+    """The second-order low-pass ``Q(s) = 1 / (s^2/wn^2 + s/(q wn) + 1)``.
+
+    Parameters
+    ----------
+    natural_frequency_hz
+        f_n, with ``wn = 2 pi f_n``.
+    quality_factor
+        q; q = 1/sqrt(2) makes Q a Butterworth filter whose -3 dB cutoff equals f_n.
+    """
+
+    natural_frequency_hz: float
+    quality_factor: float
+
+    @property
+    def omega_n(self) -> float:
+        """wn in rad/s."""
+        return 2.0 * math.pi * self.natural_frequency_hz
+
+    @property
+    def numerator(self) -> list[float]:
+        """Numerator coefficients of Q(s)."""
+        return [1.0]
+
+    @property
+    def denominator(self) -> list[float]:
+        """Denominator coefficients of Q(s), highest power first."""
+        wn, q = self.omega_n, self.quality_factor
+        return [1.0 / wn**2, 1.0 / (q * wn), 1.0]
+
+    def cutoff_hz(self) -> float:
+        """The true -3 dB frequency f_c of Q.
+
+        With ``r = f/f_n``, ``|Q|^2 = 1/((1 - r^2)^2 + r^2/q^2) = 1/2`` gives
+        ``r^2 = (c + sqrt(c^2 + 4))/2`` with ``c = 2 - 1/q^2``; f_c = f_n only at q = 1/sqrt(2).
+        """
+        c = 2.0 - 1.0 / self.quality_factor**2
+        return self.natural_frequency_hz * math.sqrt(0.5 * (c + math.sqrt(c * c + 4.0)))
+
+    def transfer_function(self) -> ct.TransferFunction:
+        """Q(s) as a python-control transfer function."""
+        return ct.tf(self.numerator, self.denominator)
+
+
+@dataclass(frozen=True)
+class DisturbanceObserver:
+    """The DOB of eq. (9): estimates the lumped disturbance from the stage position and force.
+
+    Parameters
+    ----------
+    q_filter
+        The Q-filter.
+    nominal_numerator, nominal_denominator
+        P_fn(s) in N/mm.
+    ts
+        Sample time in s.
+    method
+        Discretisation of Q and Q P_fn^-1.
+    """
+
+    q_filter: QFilter
+    nominal_numerator: tuple[float, ...]
+    nominal_denominator: tuple[float, ...]
+    ts: float
+    method: Method = "tustin"
+
+    @classmethod
+    def from_config(cls, config: Config) -> DisturbanceObserver:
+        """The DOB of ``config``."""
+        return cls(
+            QFilter(config.dob.natural_frequency_hz, config.dob.quality_factor),
+            tuple(config.membrane.nominal_numerator),
+            tuple(config.membrane.nominal_denominator),
+            config.simulation.control_period_s,
+            config.dob.discretization,
+        )
+
+    def q_inverse_coefficients(self) -> tuple[list[float], list[float]]:
+        """Numerator and denominator of Q(s) P_fn^-1(s)."""
+        num = np.polymul(self.q_filter.numerator, self.nominal_denominator)
+        den = np.polymul(self.q_filter.denominator, self.nominal_numerator)
+        return num.tolist(), den.tolist()
+
+    def q_filter_discrete(self) -> StateSpace:
+        """Q at the control rate."""
+        return StateSpace.from_tf(self.q_filter.numerator, self.q_filter.denominator).discretize(
+            self.ts, self.method
+        )
+
+    def q_inverse_discrete(self) -> StateSpace:
+        """Q P_fn^-1 at the control rate."""
+        num, den = self.q_inverse_coefficients()
+        return StateSpace.from_tf(num, den).discretize(self.ts, self.method)
+
+    def params(self) -> NDArray[np.float64]:
+        """The packed parameter vector read by :func:`dob_step`."""
+        return np.concatenate(
+            [self.q_filter_discrete().packed(), self.q_inverse_discrete().packed()]
+        )
+
+    def initial_state(self, position: float, force: float) -> NDArray[np.float64]:
+        """Both filters in equilibrium with constant position (mm) and force (N) inputs."""
+        return np.concatenate(
+            [
+                packed_state(self.q_filter_discrete(), position),
+                packed_state(self.q_inverse_discrete(), force),
+            ]
+        )
+
+    def steady_estimate(self, position: float, force: float) -> float:
+        """The estimate for constant inputs: ``x - F / P_fn(0)``."""
+        return position - force * self.nominal_denominator[-1] / self.nominal_numerator[-1]
+
+    def step(self, state: NDArray[np.float64], position: float, force: float) -> float:
+        """One sample: the estimate in mm; advances ``state`` in place."""
+        return float(dob_step(self.params(), state, position, force))
+
+
+@njit(cache=True)
+def dob_step(
+    p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float
+) -> float:
+    """One sample of the DOB: ``Q x - Q P_fn^-1 F`` in mm."""
+    filtered_position = ss_step(
+        p[Q_FILTER:Q_INVERSE], state[Q_FILTER_STATE:Q_INVERSE_STATE], position
+    )
+    filtered_force = ss_step(p[Q_INVERSE:N_PARAMS], state[Q_INVERSE_STATE:N_STATE], force)
+    return filtered_position - filtered_force

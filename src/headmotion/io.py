@@ -1,0 +1,79 @@
+"""Files written by headmotion: always complete or absent, never half-written.
+
+Every writer goes through :func:`atomic_path`, which hands out a temporary file beside the target
+and renames it over the target only once it has been written and flushed to disk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from headmotion.errors import UserError
+
+TIMESERIES_FORMATS = (".csv", ".parquet")
+
+
+@contextlib.contextmanager
+def atomic_path(target: str | Path) -> Iterator[Path]:
+    """Yield a temporary path; on success it replaces ``target`` atomically.
+
+    On an exception the temporary file is removed and ``target`` is left untouched.
+    """
+    target = Path(target)
+    directory = target.parent if str(target.parent) else Path(".")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        handle, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise UserError(f"cannot write {target}: {exc.strerror}") from None
+    os.close(handle)
+    temporary = Path(name)
+    try:
+        yield temporary
+        with open(temporary, "rb+") as flushed:
+            os.fsync(flushed.fileno())
+        os.replace(temporary, target)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+def write_text(target: str | Path, text: str) -> None:
+    """Write ``text`` to ``target`` atomically (UTF-8)."""
+    with atomic_path(target) as temporary:
+        temporary.write_text(text, encoding="utf-8")
+
+
+def check_timeseries_path(path: str | Path) -> Path:
+    """Validate an output path for a time series: ``.csv`` or ``.parquet``."""
+    path = Path(path)
+    if path.suffix.lower() not in TIMESERIES_FORMATS:
+        raise UserError(
+            f"--out {path}: unknown extension '{path.suffix}' (allowed: "
+            f"{', '.join(TIMESERIES_FORMATS)})"
+        )
+    return path
+
+
+def write_timeseries(path: str | Path, columns: Sequence[str], data: NDArray[np.float64]) -> None:
+    """Write a table of floats as CSV or Parquet, chosen by the file extension."""
+    path = check_timeseries_path(path)
+    with atomic_path(path) as temporary:
+        if path.suffix.lower() == ".parquet":
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            table = pa.table({name: data[:, i] for i, name in enumerate(columns)})
+            pq.write_table(table, temporary)
+        else:
+            with temporary.open("w", newline="", encoding="utf-8") as handle:
+                writer = csv.writer(handle)
+                writer.writerow(columns)
+                writer.writerows(np.char.mod("%.9g", data).tolist())

@@ -1,0 +1,1 @@
+"""The world the controller acts on: stage, membrane contact, sensors, head motion, noise."""

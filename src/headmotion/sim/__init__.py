@@ -1,0 +1,1 @@
+"""Closed-loop simulation in time: the compiled kernel, scenarios and metrics."""

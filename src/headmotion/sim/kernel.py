@@ -1,0 +1,203 @@
+"""The compiled closed-loop kernel: plant, sensors and the cascade, sample by sample.
+
+Per control period ``[t_k, t_k+1)``:
+
+1. the sensors read the stage position and the contact force at ``t_k``;
+2. :func:`~headmotion.control.cascade.cascade_step` computes the command ``u_k``;
+3. the plant is integrated over the period in ``plant_substeps`` fixed sub-steps with ``u_k``
+   held: the stage first, then the membrane, driven by the mean of the indentation at the
+   start and end of the sub-step (second-order accurate for a smoothly varying indentation).
+
+Metrics are accumulated over the steady-state window ``k >= window_start`` and time series are
+written to a caller-provided array, so the loop allocates nothing. :func:`run_batch` runs many
+scenarios in parallel with ``numba.prange``; each scenario's noise is a pure function of its
+seed and sample index, so results do not depend on threads or chunking.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+from numpy.typing import NDArray
+
+from headmotion.control import cascade
+from headmotion.plant import contact, sensors, stage
+from headmotion.plant.head import head_position
+from headmotion.plant.noise import normal_pair
+
+# plant parameter layout
+CONTROL_PERIOD = 0
+SUBSTEPS = 1
+STAGE = 2
+CONTACT = STAGE + stage.N_PARAMS
+FORCE_SENSOR = CONTACT + contact.N_PARAMS
+ENCODER = FORCE_SENSOR + sensors.N_PARAMS
+N_PLANT_PARAMS = ENCODER + sensors.N_PARAMS
+
+# plant state layout
+STAGE_STATE = 0
+CONTACT_STATE = STAGE_STATE + stage.N_STATE
+N_PLANT_STATE = CONTACT_STATE + contact.N_STATE
+
+# metrics layout (sums and maxima over the window)
+FORCE_ERROR_SQ = 0
+FORCE_ERROR_MAX = 1
+TRUE_FORCE_ERROR_SQ = 2
+TRUE_FORCE_ERROR_MAX = 3
+ESTIMATE_ERROR_SQ = 4
+ESTIMATE_ERROR_MAX = 5
+CONTACT_LOST_STEPS = 6
+WINDOW_STEPS = 7
+FORCE_ERROR_SUM = 8
+N_METRICS = 9
+
+# record layout (one row per recorded control step)
+REC_TIME = 0
+REC_POSITION = 1
+REC_HEAD = 2
+REC_FORCE_MEASURED = 3
+REC_FORCE_TRUE = 4
+REC_FORCE_REFERENCE = 5
+REC_ESTIMATE = 6
+REC_COMMAND = 7
+REC_CONTACT = 8
+REC_POSITION_REFERENCE = 9
+N_RECORD = 10
+RECORD_COLUMNS = (
+    "t_s",
+    "x_mm",
+    "d_mm",
+    "force_measured_n",
+    "force_true_n",
+    "force_reference_n",
+    "d_hat_mm",
+    "u_v",
+    "contact",
+    "x_ref_mm",
+)
+
+
+@njit(cache=True)
+def run_scenario(
+    control_p: NDArray[np.float64],
+    control_s: NDArray[np.float64],
+    plant_p: NDArray[np.float64],
+    plant_s: NDArray[np.float64],
+    head_p: NDArray[np.float64],
+    head_samples: NDArray[np.float64],
+    mode: int,
+    n_steps: int,
+    seed: int,
+    window_start: int,
+    metrics: NDArray[np.float64],
+    record: NDArray[np.float64],
+    record_every: int,
+) -> None:
+    """Run one closed-loop scenario for ``n_steps`` control periods, in place.
+
+    ``control_s`` and ``plant_s`` hold the initial state and are left at the final state.
+    ``metrics`` (length :data:`N_METRICS`) receives the window sums; ``record`` (rows of
+    :data:`N_RECORD`, possibly zero rows) receives every ``record_every``-th step.
+    """
+    ts = plant_p[CONTROL_PERIOD]
+    n_sub = int(plant_p[SUBSTEPS])
+    h = ts / n_sub
+    stage_p = plant_p[STAGE:CONTACT]
+    contact_p = plant_p[CONTACT:FORCE_SENSOR]
+    force_sensor_p = plant_p[FORCE_SENSOR:ENCODER]
+    encoder_p = plant_p[ENCODER:N_PLANT_PARAMS]
+    stage_s = plant_s[STAGE_STATE:CONTACT_STATE]
+    contact_s = plant_s[CONTACT_STATE:N_PLANT_STATE]
+    force_reference = control_p[cascade.FORCE_REFERENCE]
+    n_record = record.shape[0]
+    for i in range(N_METRICS):
+        metrics[i] = 0.0
+
+    head = head_position(head_p, head_samples, 0.0)
+    for k in range(n_steps):
+        t = k * ts
+        position = stage_s[stage.X]
+        true_force = contact.contact_force(contact_p, contact_s, position - head)
+        noise_force, noise_position = normal_pair(seed, k)
+        measured_force = sensors.sensor_reading(force_sensor_p, true_force, noise_force)
+        measured_position = sensors.sensor_reading(encoder_p, position, noise_position)
+        command = cascade.cascade_step(
+            control_p, control_s, measured_position, measured_force, mode
+        )
+        estimate = control_s[cascade.DISTURBANCE_ESTIMATE]
+        in_contact = true_force > 0.0 or contact_p[contact.ONE_SIDED] == 0.0
+
+        if k >= window_start:
+            force_error = measured_force - force_reference
+            true_error = true_force - force_reference
+            estimate_error = estimate - head
+            metrics[FORCE_ERROR_SUM] += force_error
+            metrics[FORCE_ERROR_SQ] += force_error * force_error
+            metrics[FORCE_ERROR_MAX] = max(metrics[FORCE_ERROR_MAX], abs(force_error))
+            metrics[TRUE_FORCE_ERROR_SQ] += true_error * true_error
+            metrics[TRUE_FORCE_ERROR_MAX] = max(metrics[TRUE_FORCE_ERROR_MAX], abs(true_error))
+            metrics[ESTIMATE_ERROR_SQ] += estimate_error * estimate_error
+            metrics[ESTIMATE_ERROR_MAX] = max(metrics[ESTIMATE_ERROR_MAX], abs(estimate_error))
+            metrics[WINDOW_STEPS] += 1.0
+            if not in_contact:
+                metrics[CONTACT_LOST_STEPS] += 1.0
+
+        if n_record > 0 and k % record_every == 0:
+            row = k // record_every
+            if row < n_record:
+                record[row, REC_TIME] = t
+                record[row, REC_POSITION] = position
+                record[row, REC_HEAD] = head
+                record[row, REC_FORCE_MEASURED] = measured_force
+                record[row, REC_FORCE_TRUE] = true_force
+                record[row, REC_FORCE_REFERENCE] = force_reference
+                record[row, REC_ESTIMATE] = estimate
+                record[row, REC_COMMAND] = command
+                record[row, REC_CONTACT] = 1.0 if in_contact else 0.0
+                record[row, REC_POSITION_REFERENCE] = control_s[cascade.POSITION_REFERENCE]
+
+        for j in range(n_sub):
+            indentation_start = stage_s[stage.X] - head
+            stage.stage_substep(stage_p, stage_s, command)
+            head = head_position(head_p, head_samples, t + (j + 1) * h)
+            indentation_end = stage_s[stage.X] - head
+            contact.contact_substep(
+                contact_p, contact_s, 0.5 * (indentation_start + indentation_end)
+            )
+
+
+@njit(cache=True, parallel=True)
+def run_batch(
+    control_p: NDArray[np.float64],
+    control_s: NDArray[np.float64],
+    plant_p: NDArray[np.float64],
+    plant_s: NDArray[np.float64],
+    head_p: NDArray[np.float64],
+    head_samples: NDArray[np.float64],
+    modes: NDArray[np.int64],
+    n_steps: int,
+    seeds: NDArray[np.int64],
+    window_start: int,
+    metrics: NDArray[np.float64],
+) -> None:
+    """Run many scenarios (one per row of the 2-D arrays) in parallel, metrics only.
+
+    ``head_samples`` is 2-D with one row per scenario (pad sine programs with a single zero).
+    """
+    empty = np.zeros((0, N_RECORD))
+    for i in prange(control_p.shape[0]):
+        run_scenario(
+            control_p[i],
+            control_s[i],
+            plant_p[i],
+            plant_s[i],
+            head_p[i],
+            head_samples[i],
+            modes[i],
+            n_steps,
+            seeds[i],
+            window_start,
+            metrics[i],
+            empty,
+            1,
+        )
