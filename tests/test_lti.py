@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import control as ct
 import numpy as np
 import pytest
 
-import control as ct
 from headmotion.lti import MAX_ORDER, SS_STATE, StateSpace, packed_state, ss_step
 
 SYSTEMS = {

@@ -45,6 +45,22 @@ def _load(preset: str | None, config_path: Path | None) -> Config:
     return load_config(preset=preset, path=config_path)
 
 
+def _stdout() -> Console:
+    console = Console()
+    # tables are wide; when piped, do not wrap them at the default 80 columns
+    return console if console.is_terminal else Console(width=160)
+
+
+def _positive_seconds(option: str, text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise UserError(f"{option} {text!r}: not a number (a positive number of seconds)") from None
+    if not math.isfinite(value) or value <= 0.0:
+        raise UserError(f"{option} {text}: must be a positive number of seconds")
+    return value
+
+
 def _progress() -> Progress:
     return Progress(
         TextColumn("[progress.description]{task.description}"),
@@ -99,7 +115,7 @@ def reproduce(
     if json_output:
         typer.echo(json.dumps(run.tables, indent=2))
         return
-    console = Console()
+    console = _stdout()
     render_tables(console, run.tables)
     console.print(
         f"Wrote {out / 'tables.json'}, {out / 'tables.csv'}, {out / 'fig5.png'} and "
@@ -118,7 +134,7 @@ def simulate(
         ),
     ],
     duration: Annotated[
-        float | None,
+        str | None,
         typer.Option(
             "--duration",
             help="Simulated seconds (default: experiment.duration_s, or the record's length).",
@@ -150,22 +166,22 @@ def simulate(
     motion = parse_head_motion(head_motion)
     record_length = motion.natural_duration_s
     if duration is None:
-        duration = record_length if record_length is not None else settings.experiment.duration_s
-    if not math.isfinite(duration) or duration <= 0.0:
-        raise UserError(f"--duration {duration}: must be a positive number of seconds")
-    if record_length is not None and duration > record_length + 1e-9:
+        seconds = record_length if record_length is not None else settings.experiment.duration_s
+    else:
+        seconds = _positive_seconds("--duration", duration)
+    if record_length is not None and seconds > record_length + 1e-9:
         raise UserError(
-            f"--duration {duration:g}: longer than the head-motion record ({record_length:g} s)"
+            f"--duration {seconds:g}: longer than the head-motion record ({record_length:g} s)"
         )
-    if duration < settings.simulation.control_period_s:
-        raise UserError(f"--duration {duration:g}: shorter than one control period")
+    if seconds < settings.simulation.control_period_s:
+        raise UserError(f"--duration {seconds:g}: shorter than one control period")
     window_start = settings.experiment.window_start_s
-    if window_start >= duration:
+    if window_start >= seconds:
         window_start = 0.0
     with _progress() as progress:
         progress.add_task(f"simulating {motion.label}, mode {selected.label}", total=None)
         result = run_simulation(
-            settings, selected, motion, duration, window_start, record=out is not None
+            settings, selected, motion, seconds, window_start, record=out is not None
         )
     if out is not None:
         write_timeseries(out, RECORD_COLUMNS, result.timeseries)
@@ -174,7 +190,7 @@ def simulate(
         typer.echo(json.dumps(summary))
         return
     start, end = result.metrics.window_s
-    console = Console()
+    console = _stdout()
     console.print(f"{motion.label}, mode {selected.label}, metrics over {start:g}-{end:g} s")
     m = result.metrics
     console.print(

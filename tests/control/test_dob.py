@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import control as ct
 import numpy as np
 import pytest
 
-import control as ct
 from headmotion.control.dob import DisturbanceObserver, QFilter, dob_step
 
 TS = 0.001

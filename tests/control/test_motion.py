@@ -3,10 +3,10 @@ and the closed inner loop against G_m(s)."""
 
 from __future__ import annotations
 
+import control as ct
 import numpy as np
 import pytest
 
-import control as ct
 from headmotion.config import with_overrides
 from headmotion.control.motion import MotionController, motion_step
 from headmotion.plant.stage import StageModel, stage_substep

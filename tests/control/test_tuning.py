@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import control as ct
 import numpy as np
 import pytest
 
-import control as ct
 from headmotion.control.tuning import lqr_pid_gains
 
 WEIGHTS = [25600.0, 1529.0, 0.019073]

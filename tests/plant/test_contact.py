@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import control as ct
 import numpy as np
 import pytest
 
-import control as ct
 from headmotion.plant.contact import MembraneModel, contact_force, contact_substep
 
 H = 1e-4

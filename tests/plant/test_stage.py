@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 
+import control as ct
 import numpy as np
 import pytest
 
-import control as ct
 from headmotion.plant.stage import StageModel, V, X, stage_substep
 
 H = 1e-4

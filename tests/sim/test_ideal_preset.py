@@ -9,10 +9,10 @@ feedback), independently of ``headmotion.analysis``.
 
 from __future__ import annotations
 
+import control as ct
 import numpy as np
 import pytest
 
-import control as ct
 from headmotion.config import Config
 
 

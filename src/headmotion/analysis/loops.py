@@ -21,10 +21,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import control as ct
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-import control as ct
 from headmotion.config import Config
 from headmotion.control.cascade import Mode
 from headmotion.control.dob import QFilter

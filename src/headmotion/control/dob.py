@@ -12,11 +12,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import control as ct
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-import control as ct
 from headmotion.config import Config
 from headmotion.lti import SS_PARAMS, SS_STATE, Method, StateSpace, packed_state, ss_step
 

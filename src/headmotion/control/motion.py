@@ -13,11 +13,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import control as ct
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-import control as ct
 from headmotion.config import Config
 from headmotion.control import friction
 from headmotion.control.pid import (

@@ -20,11 +20,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import control as ct
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
-
-import control as ct
 
 # parameter layout
 KP = 0

@@ -138,7 +138,7 @@ class RecordedMotion(HeadMotion):
 
     def program(self, control_period_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         n = math.floor(self.natural_duration_s / control_period_s + 1e-9) + 1
-        samples = self.position(np.arange(n) * control_period_s)
+        samples = self.position(np.arange(n, dtype=np.float64) * control_period_s)
         p = np.zeros(N_PARAMS)
         p[KIND] = SAMPLES
         p[COUNT] = n

@@ -12,6 +12,7 @@ import math
 from typing import Any
 
 import control as ct
+
 from headmotion.analysis.loops import LoopModels
 from headmotion.config import Config
 from headmotion.control.cascade import Mode
@@ -232,6 +233,53 @@ def _loop_section(ctx: _Context) -> list[str]:
     return lines
 
 
+def _conclusions(ctx: _Context) -> list[str]:
+    tables = ctx.run.tables
+    table1_ratios = [row["rms_um"] / row["paper_rms_um"] for row in tables["table1"]]
+    within_two = sum(0.5 <= r <= 2.0 for r in table1_ratios)
+    dob_close = [
+        f"{row['frequency_hz']:g} Hz ±{row['amplitude_mm']:g} mm"
+        for row in tables["table2"]
+        if 1 / FACTOR <= row["with_dob"]["rms_n"] / row["paper"]["with_dob"]["rms_n"] <= FACTOR
+    ]
+    linear_ratios = [
+        row["force_only"]["predicted_rms_n"] / row["paper"]["force_only"]["rms_n"]
+        for row in tables["table2"]
+    ]
+    lost = [
+        f"{row['frequency_hz']:g} Hz ±{row['amplitude_mm']:g} mm"
+        for row in tables["table2"]
+        if row["force_only"]["contact_lost_s"] > 0.0
+    ]
+    reductions = [row["rms_reduction_pct"] for row in tables["table2"]]
+    lines = [
+        f"- DOB estimation accuracy (Table 1) is set by the Q-filter lag |1 - Q| plus the "
+        f"membrane-mismatch offset: {within_two} of {len(table1_ratios)} RMS cells lie within a "
+        f"factor of 2 of the paper (sim/paper {min(table1_ratios):.2f} to "
+        f"{max(table1_ratios):.2f}).",
+        f"- With the DOB, the force-error RMS is within a factor of {FACTOR:g} of the paper for "
+        f"{len(dob_close)} of {len(tables['table2'])} cases"
+        + (f" ({', '.join(dob_close)})" if dob_close else "")
+        + f"; the RMS reduction against force control alone is {min(reductions):.1f}% to "
+        f"{max(reductions):.1f}% (paper 68% to 83%).",
+        f"- Force control alone: the published PIDF predicts {min(linear_ratios):.1f} to "
+        f"{max(linear_ratios):.1f} times the paper's RMS errors (|F/D| ≈ ω/K_if with K_if = "
+        f"{ctx.ki:g} mm/(N s)); the published gains cannot produce the paper's force-only "
+        "column. The mock-up behaved as if its force loop had several times the printed "
+        "integral gain, or its head-motion stage delivered less motion than commanded.",
+    ]
+    if lost:
+        lines.append(
+            "- With the published gains, force control alone loses contact with the membrane in "
+            f"{len(lost)} of {len(tables['table2'])} cases ({', '.join(lost)}): the predicted "
+            "force swing exceeds the preload. The paper's force-only maxima (at most "
+            f"{max(row['paper']['force_only']['max_n'] for row in tables['table2']):.4f} N) stay "
+            "below the preload, so the mock-up kept contact."
+        )
+    lines.append("")
+    return lines
+
+
 def paper_report(config: Config, run: PaperRun) -> str:
     """The markdown report for one ``headmotion reproduce`` run."""
     ctx = _Context(config, run)
@@ -293,15 +341,6 @@ def paper_report(config: Config, run: PaperRun) -> str:
         "",
         "## What the published gains can and cannot give",
         "",
-        "- They can give the DOB's estimation accuracy (Table 1): the Q-filter lag |1 - Q| "
-        "sets it, and the twin lands within a factor of 2 of every cell.",
-        "- They can give the with-DOB force errors at low frequency, where the sensor floor "
-        "dominates, and a DOB reduction above the paper's 68% in every case.",
-        "- They cannot give the paper's force-only errors: |F/D| ≈ ω/K_if with K_if = "
-        f"{ctx.ki:g} mm/(N s) is 3-5 times the published values, and it exceeds the preload "
-        "(contact is lost) for the larger motions. The paper's mock-up behaved as if its "
-        "force loop had several times more integral gain than printed, or its head-motion "
-        "stage delivered less motion than commanded.",
-        "",
     ]
+    lines += _conclusions(ctx)
     return "\n".join(lines)
