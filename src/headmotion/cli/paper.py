@@ -1,81 +1,31 @@
-"""The ``headmotion`` command.
-
-Bad input (a config value, a CSV line, an option) is reported as one line on stderr with exit
-code 2; no traceback is shown for it.
-"""
+"""Commands for the paper's system: ``config show``, ``reproduce`` and ``simulate``."""
 
 from __future__ import annotations
 
 import json
-import math
-import sys
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from headmotion.config import Config, load_config, to_toml
-from headmotion.errors import UserError
-
-app = typer.Typer(
-    add_completion=False,
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    help="Head-motion compensation by force control with a disturbance observer (DOB).",
+from headmotion.cli.app import (
+    ConfigOption,
+    JsonOption,
+    PresetOption,
+    app,
+    config_app,
+    positive_seconds,
+    progress_bar,
+    stdout_console,
 )
-config_app = typer.Typer(no_args_is_help=True, help="Inspect the configuration.")
-app.add_typer(config_app, name="config")
-
-PresetOption = Annotated[
-    str | None,
-    typer.Option("--preset", help="Base preset: 'paper' (default) or 'ideal'."),
-]
-ConfigOption = Annotated[
-    Path | None,
-    typer.Option("--config", help="Partial TOML applied over the preset.", dir_okay=False),
-]
-JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON to stdout instead of tables.")]
-
-stderr = Console(stderr=True)
-
-
-def _load(preset: str | None, config_path: Path | None) -> Config:
-    return load_config(preset=preset, path=config_path)
-
-
-def _stdout() -> Console:
-    console = Console()
-    # tables are wide; when piped, do not wrap them at the default 80 columns
-    return console if console.is_terminal else Console(width=160)
-
-
-def _positive_seconds(option: str, text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise UserError(f"{option} {text!r}: not a number (a positive number of seconds)") from None
-    if not math.isfinite(value) or value <= 0.0:
-        raise UserError(f"{option} {text}: must be a positive number of seconds")
-    return value
-
-
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("[progress.description]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=stderr,
-        transient=True,
-    )
+from headmotion.config import load_config, to_toml
+from headmotion.errors import UserError
 
 
 @config_app.command("show")
 def config_show(preset: PresetOption = None, config: ConfigOption = None) -> None:
     """Print the full configuration as TOML, with units and sources as comments."""
-    typer.echo(to_toml(_load(preset, config)), nl=False)
+    typer.echo(to_toml(load_config(preset=preset, path=config)), nl=False)
 
 
 @app.command()
@@ -94,12 +44,12 @@ def reproduce(
     from headmotion.report.markdown import paper_report
     from headmotion.report.tables import render_tables, tables_csv
 
-    settings = _load(preset, config)
+    settings = load_config(preset=preset, path=config)
     total = 3 * len(cases(settings))
     fig5_case = (settings.experiment.fig5_frequency_hz, settings.experiment.fig5_amplitude_mm)
     if fig5_case not in cases(settings):
         total += 3
-    with _progress() as progress:
+    with progress_bar() as progress:
         task = progress.add_task(f"reproducing ({settings.preset})", total=total)
 
         def advance(description: str) -> None:
@@ -115,7 +65,7 @@ def reproduce(
     if json_output:
         typer.echo(json.dumps(run.tables, indent=2))
         return
-    console = _stdout()
+    console = stdout_console()
     render_tables(console, run.tables)
     console.print(
         f"Wrote {out / 'tables.json'}, {out / 'tables.csv'}, {out / 'fig5.png'} and "
@@ -162,13 +112,13 @@ def simulate(
         ) from None
     if out is not None:
         check_timeseries_path(out)
-    settings = _load(preset, config)
+    settings = load_config(preset=preset, path=config)
     motion = parse_head_motion(head_motion)
     record_length = motion.natural_duration_s
     if duration is None:
         seconds = record_length if record_length is not None else settings.experiment.duration_s
     else:
-        seconds = _positive_seconds("--duration", duration)
+        seconds = positive_seconds("--duration", duration)
     if record_length is not None and seconds > record_length + 1e-9:
         raise UserError(
             f"--duration {seconds:g}: longer than the head-motion record ({record_length:g} s)"
@@ -178,7 +128,7 @@ def simulate(
     window_start = settings.experiment.window_start_s
     if window_start >= seconds:
         window_start = 0.0
-    with _progress() as progress:
+    with progress_bar() as progress:
         progress.add_task(f"simulating {motion.label}, mode {selected.label}", total=None)
         result = run_simulation(
             settings, selected, motion, seconds, window_start, record=out is not None
@@ -190,7 +140,7 @@ def simulate(
         typer.echo(json.dumps(summary))
         return
     start, end = result.metrics.window_s
-    console = _stdout()
+    console = stdout_console()
     console.print(f"{motion.label}, mode {selected.label}, metrics over {start:g}-{end:g} s")
     m = result.metrics
     console.print(
@@ -208,28 +158,3 @@ def simulate(
     console.print(f"  contact lost: {m.contact_lost_s:.3f} s")
     if out is not None:
         console.print(f"Wrote {out}.")
-
-
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Entry point: run the app, turning user errors into one line and exit code 2."""
-    command = typer.main.get_command(app)
-    try:
-        code = command.main(args=argv, prog_name="headmotion", standalone_mode=False)
-    except UserError as exc:
-        print(f"headmotion: error: {_one_line(str(exc))}", file=sys.stderr)
-        sys.exit(2)
-    except typer.Abort:
-        print("headmotion: aborted", file=sys.stderr)
-        sys.exit(130)
-    except typer.TyperException as exc:  # usage errors: bad option, missing value, ...
-        print(f"headmotion: error: {_one_line(exc.format_message())}", file=sys.stderr)
-        sys.exit(exc.exit_code)
-    sys.exit(code if isinstance(code, int) else 0)
-
-
-if __name__ == "__main__":
-    main()

@@ -1,0 +1,5 @@
+"""``python -m headmotion``."""
+
+from headmotion.cli import main
+
+main()
