@@ -126,6 +126,40 @@ class Cascade:
         return state
 
 
+class CascadeController:
+    """The cascade with its state bound: the one-line per-sample call of the runtime path.
+
+    Parameters and state are plain arrays created once; :meth:`step` only calls the compiled
+    :func:`cascade_step`, so a sample allocates nothing beyond the returned float.
+
+    Examples
+    --------
+    >>> from headmotion.config import load_config
+    >>> controller = CascadeController(load_config(), Mode.FORCE_DOB, position=0.0212, force=0.04)
+    >>> command = controller.step(0.0212, 0.04)
+    """
+
+    def __init__(self, config: Config, mode: Mode, position: float, force: float) -> None:
+        cascade = Cascade.from_config(config)
+        self.mode = int(mode)
+        self.params = cascade.params()
+        self.state = cascade.initial_state(mode, position, force)
+
+    def step(self, position: float, force: float) -> float:
+        """One sample from the encoder (mm) and force (N) readings: the stage command in V."""
+        return float(cascade_step(self.params, self.state, position, force, self.mode))
+
+    @property
+    def disturbance_estimate(self) -> float:
+        """The latest DOB estimate d_hat, mm."""
+        return float(self.state[DISTURBANCE_ESTIMATE])
+
+    @property
+    def position_reference(self) -> float:
+        """The latest position reference x_ref, mm."""
+        return float(self.state[POSITION_REFERENCE])
+
+
 @njit(cache=True)
 def cascade_step(
     p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float, mode: int
