@@ -366,12 +366,91 @@ class ExperimentConfig(Section):
             raise ValueError(f"must be a non-empty list of positive finite numbers, got {value}")
         return value
 
+    @property
+    def sine_cases(self) -> list[tuple[float, float]]:
+        """The (frequency, amplitude) sine cases, in the paper's order."""
+        return [(f, a) for f in self.frequencies_hz for a in self.amplitudes_mm]
+
     @model_validator(mode="after")
     def _check(self) -> ExperimentConfig:
         if not self.window_start_s < self.duration_s:
             raise ValueError(
                 f"experiment.window_start_s = {self.window_start_s} must be below "
                 f"experiment.duration_s = {self.duration_s}"
+            )
+        return self
+
+
+class DesignConfig(Section):
+    """Frequency-domain design and robustness analysis (``headmotion design``)."""
+
+    frequency_min_hz: float = param(0.01, "Hz", "assumption A11", "low end of the Bode grid", gt=0)
+    frequency_max_hz: float = param(
+        200.0, "Hz", "assumption A11", "high end of the Bode grid (below Nyquist)", gt=0.0
+    )
+    frequency_points: int = param(300, "-", "assumption A11", "points of the Bode grid", ge=10)
+    tracking_tolerance: float = param(
+        0.1,
+        "-",
+        "assumption A11",
+        "|1 - G_m| allowed in the band where G_m is taken as 1 (Remark 2)",
+        gt=0.0,
+        lt=1.0,
+    )
+    estimation_error_target: float = param(
+        0.05,
+        "-",
+        "assumption A11",
+        "largest |1 - Q| at the disturbance bandwidth a proposed Q-filter may have",
+        gt=0.0,
+        lt=1.0,
+    )
+    q_candidates: list[float] = param(
+        [0.5, 0.707, 1.0], "-", "assumption A11", "quality factors compared by design q-filter"
+    )
+    stiffness_ratio_range: list[float] = param(
+        [0.25, 4.0], "-", "issue 3", "range of k in P_f = k P_fn for the robustness map"
+    )
+    stiffness_points: int = param(13, "-", "assumption A11", "k values (log-spaced)", ge=2)
+    damping_scale_range: list[float] = param(
+        [0.05, 4.0], "-", "assumption A11", "range of the membrane damping scale in the map"
+    )
+    damping_points: int = param(9, "-", "assumption A11", "damping values (log-spaced)", ge=2)
+    cross_check_points: list[list[float]] = param(
+        [[1.0, 1.0], [0.5, 0.5], [2.0, 2.0], [4.0, 0.25], [0.25, 1.0], [0.25, 0.05], [0.25, 0.1]],
+        "-",
+        "assumption A11",
+        "(k, damping scale) pairs re-run in the simulator to check the map",
+    )
+
+    @field_validator("q_candidates")
+    @classmethod
+    def _q_candidates(cls, value: list[float]) -> list[float]:
+        if not value or any(not math.isfinite(q) or q <= 0.0 for q in value):
+            raise ValueError(f"must be a non-empty list of positive quality factors, got {value}")
+        return value
+
+    @field_validator("stiffness_ratio_range", "damping_scale_range")
+    @classmethod
+    def _range(cls, value: list[float]) -> list[float]:
+        if len(value) != 2 or not 0.0 < value[0] < value[1] or not math.isfinite(value[1]):
+            raise ValueError(f"must be [low, high] with 0 < low < high, got {value}")
+        return value
+
+    @field_validator("cross_check_points")
+    @classmethod
+    def _points(cls, value: list[list[float]]) -> list[list[float]]:
+        for point in value:
+            if len(point) != 2 or any(not math.isfinite(v) or v <= 0.0 for v in point):
+                raise ValueError(f"each point must be [k, damping scale] > 0, got {point}")
+        return value
+
+    @model_validator(mode="after")
+    def _check(self) -> DesignConfig:
+        if not self.frequency_min_hz < self.frequency_max_hz:
+            raise ValueError(
+                f"design.frequency_min_hz = {self.frequency_min_hz} must be below "
+                f"design.frequency_max_hz = {self.frequency_max_hz}"
             )
         return self
 
@@ -389,10 +468,16 @@ class Config(Section):
     force_controller: ForceControllerConfig = ForceControllerConfig()
     dob: DobConfig = DobConfig()
     experiment: ExperimentConfig = ExperimentConfig()
+    design: DesignConfig = DesignConfig()
 
     @model_validator(mode="after")
     def _check(self) -> Config:
         nyquist = 0.5 / self.simulation.control_period_s
+        if self.design.frequency_max_hz >= nyquist:
+            raise ValueError(
+                f"design.frequency_max_hz = {self.design.frequency_max_hz} must be below the "
+                f"Nyquist frequency {nyquist:g} Hz"
+            )
         if self.dob.natural_frequency_hz >= nyquist:
             raise ValueError(
                 f"dob.natural_frequency_hz = {self.dob.natural_frequency_hz} must be below the "
@@ -428,6 +513,17 @@ _IDEAL: dict[str, Any] = {
 }
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": {"preset": "paper"}, "ideal": _IDEAL}
+
+
+def linearized(config: Config) -> Config:
+    """``config`` with every nonlinearity and noise source of the ideal preset switched off.
+
+    Gains, models, sampling and the true membrane (stiffness ratio, damping) are kept, so the
+    result is the linear loop the frequency-domain analysis describes.
+    """
+    switches = {key: value for key, value in _IDEAL.items() if key not in ("preset", "membrane")}
+    switches["membrane"] = {"one_sided": False}
+    return with_overrides(config, switches)
 
 
 def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:

@@ -99,6 +99,51 @@ class LoopModels:
             self.force_controller * self.inner_closed_loop * self.membrane, verbose=False
         )
 
+    def position_reference_loop(self, mode: Mode) -> ct.TransferFunction:
+        """The return ratio of the outer loop broken at the position reference x_ref.
+
+        ``force``: C_f P_f G_m. ``force+dob``: G_m (C_f P_f + Q P_f / P_fn - Q), which holds the
+        DOB's internal positive-feedback path; it reduces to the force-only loop when
+        P_f = P_fn, and differs from it by ``G_m Q (P_f/P_fn - 1)`` otherwise.
+        """
+        gm = self.inner_closed_loop
+        loop = self.force_controller * self.membrane
+        if mode == Mode.FORCE_DOB:
+            loop = loop + self.q_filter * self.membrane / self.nominal_membrane - self.q_filter
+        elif mode != Mode.FORCE:
+            raise ValueError("the outer loop exists only in modes force and force+dob")
+        return ct.minreal(gm * loop, verbose=False)
+
+    def closed_loop(self, mode: Mode) -> ct.StateSpace:
+        """The whole loop as one state-space system, built block by block.
+
+        Inputs ``[d, n]`` (head motion, mm; force-sensor noise, N); outputs ``[F, x_ref,
+        estimate_error]`` (true force, N; position reference, mm; d_hat - d, mm). The DOB runs
+        in every mode; it feeds x_ref only in ``force+dob``.
+        """
+        feedforward = 1.0 if mode == Mode.FORCE_DOB else 0.0
+        force_gain = 0.0 if mode == Mode.NONE else 1.0
+        blocks = [
+            ct.ss(self.inner_closed_loop, inputs="x_ref", outputs="x"),
+            ct.ss(self.force_controller, inputs="force_error", outputs="u_f"),
+            ct.ss(self.membrane, inputs="indentation", outputs="F"),
+            ct.ss(self.q_filter, inputs="x", outputs="q_x"),
+            ct.ss(
+                ct.minreal(self.q_filter / self.nominal_membrane, verbose=False),
+                inputs="F_measured",
+                outputs="q_f",
+            ),
+            ct.summing_junction(["x", "-d"], "indentation"),
+            ct.summing_junction(["F", "n"], "F_measured"),
+            ct.summing_junction(["-F_measured"], "force_error"),
+            ct.summing_junction(["q_x", "-q_f"], "d_hat"),
+            ct.summing_junction(["d_hat", "-d"], "estimate_error"),
+            ct.ss(
+                [], [], [], [[force_gain, feedforward]], inputs=["u_f", "d_hat"], outputs="x_ref"
+            ),
+        ]
+        return ct.interconnect(blocks, inputs=["d", "n"], outputs=["F", "x_ref", "estimate_error"])
+
     def responses(self, frequency_hz: ArrayLike) -> dict[str, Complex]:
         """Frequency responses of every block at ``frequency_hz``."""
         jw = 2j * math.pi * np.atleast_1d(np.asarray(frequency_hz, dtype=float))

@@ -47,14 +47,14 @@ def stdout_console() -> Console:
     return console if console.is_terminal else Console(width=160)
 
 
-def positive_seconds(option: str, text: str) -> float:
-    """Parse a positive, finite number of seconds given to ``option``."""
+def positive_number(option: str, text: str, what: str = "seconds") -> float:
+    """Parse a positive, finite number given to ``option`` (``what`` names its unit)."""
     try:
         value = float(text)
     except ValueError:
-        raise UserError(f"{option} {text!r}: not a number (a positive number of seconds)") from None
+        raise UserError(f"{option} {text!r}: not a number (a positive number of {what})") from None
     if not math.isfinite(value) or value <= 0.0:
-        raise UserError(f"{option} {text}: must be a positive number of seconds")
+        raise UserError(f"{option} {text}: must be a positive number of {what}")
     return value
 
 

@@ -14,7 +14,7 @@ from headmotion.cli.app import (
     PresetOption,
     app,
     config_app,
-    positive_seconds,
+    positive_number,
     progress_bar,
     stdout_console,
 )
@@ -38,16 +38,16 @@ def reproduce(
     json_output: JsonOption = False,
 ) -> None:
     """Run the paper's six sine cases in every mode: Tables 1-2, Fig. 5 and report.md."""
-    from headmotion.experiments.paper import cases, run_paper_experiment
+    from headmotion.experiments.paper import run_paper_experiment
     from headmotion.io import write_text
     from headmotion.report.figures import fig5, save_figure
     from headmotion.report.markdown import paper_report
     from headmotion.report.tables import render_tables, tables_csv
 
     settings = load_config(preset=preset, path=config)
-    total = 3 * len(cases(settings))
+    total = 3 * len(settings.experiment.sine_cases)
     fig5_case = (settings.experiment.fig5_frequency_hz, settings.experiment.fig5_amplitude_mm)
-    if fig5_case not in cases(settings):
+    if fig5_case not in settings.experiment.sine_cases:
         total += 3
     with progress_bar() as progress:
         task = progress.add_task(f"reproducing ({settings.preset})", total=total)
@@ -118,7 +118,7 @@ def simulate(
     if duration is None:
         seconds = record_length if record_length is not None else settings.experiment.duration_s
     else:
-        seconds = positive_seconds("--duration", duration)
+        seconds = positive_number("--duration", duration)
     if record_length is not None and seconds > record_length + 1e-9:
         raise UserError(
             f"--duration {seconds:g}: longer than the head-motion record ({record_length:g} s)"

@@ -77,13 +77,6 @@ def _force_cell(metrics: Metrics, predicted: float) -> dict[str, float]:
     }
 
 
-def cases(config: Config) -> list[tuple[float, float]]:
-    """The (frequency, amplitude) sine cases, in the paper's order."""
-    return [
-        (f, a) for f in config.experiment.frequencies_hz for a in config.experiment.amplitudes_mm
-    ]
-
-
 def run_paper_experiment(config: Config, on_run: Callable[[str], None] | None = None) -> PaperRun:
     """Run every case in every mode and assemble Tables 1 and 2.
 
@@ -101,7 +94,7 @@ def run_paper_experiment(config: Config, on_run: Callable[[str], None] | None = 
     table1: list[dict[str, Any]] = []
     table2: list[dict[str, Any]] = []
     window: tuple[float, float] = (0.0, 0.0)
-    all_cases = cases(config)
+    all_cases = config.experiment.sine_cases
     if fig5_case not in all_cases:
         all_cases.append(fig5_case)
     for frequency, amplitude in all_cases:
@@ -118,7 +111,7 @@ def run_paper_experiment(config: Config, on_run: Callable[[str], None] | None = 
             if on_run is not None:
                 on_run(f"{frequency:g} Hz ±{amplitude:g} mm, {mode.label}")
         window = results[Mode.FORCE_DOB].metrics.window_s
-        if (frequency, amplitude) not in cases(config):
+        if (frequency, amplitude) not in config.experiment.sine_cases:
             continue
         dob = results[Mode.FORCE_DOB].metrics
         ref1 = _reference_cell(reference["table1_dob_estimation_error"], frequency, amplitude)

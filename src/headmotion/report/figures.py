@@ -1,8 +1,9 @@
-"""Figures: the paper's Fig. 5 from simulated time series."""
+"""Figures: shared helpers and the paper's Fig. 5 from simulated time series."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -21,9 +22,19 @@ MODE_STYLE = {
 }
 
 
+def new_figure(
+    rows: int, columns: int, size: tuple[float, float], **kwargs: Any
+) -> tuple[Figure, list[Any]]:
+    """A figure with a grid of axes, returned as a flat list."""
+    figure, axes = plt.subplots(
+        rows, columns, figsize=size, constrained_layout=True, squeeze=False, **kwargs
+    )
+    return figure, list(axes.ravel())
+
+
 def fig5(results: dict[str, SimulationResult], frequency_hz: float, amplitude_mm: float) -> Figure:
     """Fig. 5 (a)-(c): force in every mode, force only vs with DOB, and the estimation error."""
-    figure, axes = plt.subplots(3, 1, figsize=(9.0, 10.0), constrained_layout=True)
+    figure, axes = new_figure(3, 1, (9.0, 10.0))
     title = f"{frequency_hz:g} Hz, ±{amplitude_mm:g} mm sine head motion"
     ax = axes[0]
     for mode in ("none", "force", "force+dob"):
