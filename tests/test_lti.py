@@ -5,8 +5,9 @@ from __future__ import annotations
 import control as ct
 import numpy as np
 import pytest
+import scipy.signal
 
-from headmotion.lti import MAX_ORDER, SS_STATE, StateSpace, packed_state, ss_step
+from headmotion.lti import MAX_ORDER, DigitalFilter, StateSpace, filter_step
 
 SYSTEMS = {
     "membrane P_fn": ([24.27, 35.87], [1.0, 7.683, 19.0]),
@@ -22,9 +23,10 @@ SYSTEMS = {
 
 
 def run_packed(system: StateSpace, u: np.ndarray) -> np.ndarray:
-    p = system.packed()
-    state = np.zeros(SS_STATE)
-    return np.array([ss_step(p, state, float(v)) for v in u])
+    digital = DigitalFilter.from_state_space(system)
+    p = digital.packed()
+    state = np.zeros(MAX_ORDER)
+    return np.array([filter_step(p, state, float(v)) for v in u])
 
 
 @pytest.mark.parametrize("name", SYSTEMS)
@@ -60,16 +62,32 @@ def test_packed_filter_matches_forced_response(name: str) -> None:
     )
 
 
+def test_filter_is_lfilter_with_explicit_state() -> None:
+    num, den = SYSTEMS["Q/P_fn"]
+    digital = DigitalFilter.from_state_space(
+        StateSpace.from_tf(num, den).discretize(0.001, "tustin")
+    )
+    u = np.random.default_rng(5).standard_normal(500)
+    zi = scipy.signal.lfilter_zi(digital.b, digital.a) * 0.3
+    expected, _ = scipy.signal.lfilter(digital.b, digital.a, u, zi=zi)
+    state = digital.steady_state(0.3)
+    p = digital.packed()
+    ours = [filter_step(p, state, float(v)) for v in u]
+    np.testing.assert_allclose(ours, expected, rtol=1e-12, atol=1e-14)
+
+
 def test_steady_state_is_equilibrium() -> None:
     system = StateSpace.from_tf([24.27, 35.87], [1.0, 7.683, 19.0]).discretize(0.001, "zoh")
-    state = packed_state(system, 0.021)
-    p = system.packed()
-    outputs = [ss_step(p, state, 0.021) for _ in range(100)]
-    np.testing.assert_allclose(outputs, 0.021 * 35.87 / 19.0, rtol=1e-12)
+    digital = DigitalFilter.from_state_space(system)
+    state = digital.steady_state(0.021)
+    p = digital.packed()
+    outputs = [filter_step(p, state, 0.021) for _ in range(100)]
+    np.testing.assert_allclose(outputs, 0.021 * 35.87 / 19.0, rtol=1e-10)
     assert system.dc_gain() == pytest.approx(35.87 / 19.0, rel=1e-12)
 
 
 def test_order_limit() -> None:
     den = np.poly(-np.arange(1.0, MAX_ORDER + 2.0))
+    system = StateSpace.from_tf([1.0], den).discretize(0.001)
     with pytest.raises(ValueError, match="MAX_ORDER"):
-        StateSpace.from_tf([1.0], den).discretize(0.001).packed()
+        DigitalFilter.from_state_space(system).packed()

@@ -37,6 +37,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from headmotion.errors import UserError
 
 PresetName = Literal["paper", "ideal"]
+MAX_PLANT_SUBSTEPS = 50
+"""The simulator stores fused membrane gains for each sub-step of a control period."""
 PRESET_NAMES: tuple[str, ...] = ("paper", "ideal")
 
 
@@ -69,7 +71,12 @@ class SimulationConfig(Section):
         0.001, "s", "assumption A1", "controller sample time Ts", gt=0.0, le=0.1
     )
     plant_substeps: int = param(
-        10, "-", "assumption A1", "plant integration sub-steps per control period", ge=1, le=1000
+        10,
+        "-",
+        "assumption A1",
+        "plant integration sub-steps per control period",
+        ge=1,
+        le=MAX_PLANT_SUBSTEPS,
     )
     seed: int = param(1, "-", "assumption", "seed of the sensor-noise streams", ge=0)
 

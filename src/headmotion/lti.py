@@ -1,13 +1,14 @@
 """Linear time-invariant blocks shared by the simulator, the runtime and the analysis.
 
-A continuous transfer function is realised and discretised here once (with scipy), then packed
-into a flat ``float64`` parameter vector that the compiled per-sample code reads. The packed
-layout has room for systems up to :data:`MAX_ORDER` states, so a block's parameter vector has a
-fixed length whatever the model order, and batches of scenarios stack into 2-D arrays.
+A continuous transfer function is realised and discretised here once (with scipy). A discrete
+SISO filter is then packed into a flat ``float64`` parameter vector that the compiled
+per-sample code reads (:class:`DigitalFilter`, :func:`filter_step`). The packed layout has
+room for :data:`MAX_ORDER` states, so a block's parameter vector has a fixed length whatever
+the model order, and batches of scenarios stack into 2-D arrays.
 
-Packed layout (``SS_PARAMS`` entries)::
+Packed filter layout (``DF_PARAMS`` entries)::
 
-    [order, A (MAX_ORDER x MAX_ORDER, row-major), B (MAX_ORDER), C (MAX_ORDER), D]
+    [order, b_0 .. b_MAX_ORDER, a_1 .. a_MAX_ORDER]     (a_0 = 1)
 """
 
 from __future__ import annotations
@@ -21,12 +22,10 @@ from numba import njit
 from numpy.typing import NDArray
 
 MAX_ORDER = 6
-SS_ORDER = 0
-SS_A = 1
-SS_B = SS_A + MAX_ORDER * MAX_ORDER
-SS_C = SS_B + MAX_ORDER
-SS_D = SS_C + MAX_ORDER
-SS_PARAMS = SS_D + 1
+DF_ORDER = 0
+DF_B = 1
+DF_A = DF_B + MAX_ORDER + 1
+DF_PARAMS = DF_A + MAX_ORDER
 
 Method = Literal["tustin", "zoh"]
 _SCIPY_METHOD = {"tustin": "bilinear", "zoh": "zoh"}
@@ -97,61 +96,66 @@ class StateSpace:
         x = self.steady_state(1.0)
         return float(self.C @ x + self.D)
 
+
+@dataclass(frozen=True)
+class DigitalFilter:
+    """A discrete SISO filter ``b(z)/a(z)`` run in direct form II transposed, as
+    ``scipy.signal.lfilter`` runs it, with the state held outside (``lfilter``'s ``zi``).
+
+    Parameters
+    ----------
+    b, a
+        Coefficients in powers of z^-1, ``a[0] = 1``, equal lengths (order + 1).
+    """
+
+    b: NDArray[np.float64]
+    a: NDArray[np.float64]
+
+    @classmethod
+    def from_state_space(cls, system: StateSpace) -> DigitalFilter:
+        """The transfer function of a discrete state-space model."""
+        if system.dt is None:
+            raise ValueError("a digital filter needs a discrete system")
+        num, den = scipy.signal.ss2tf(
+            system.A, system.B.reshape(-1, 1), system.C.reshape(1, -1), np.array([[system.D]])
+        )
+        b = np.atleast_1d(np.asarray(num, dtype=float).reshape(-1))
+        a = np.atleast_1d(np.asarray(den, dtype=float).reshape(-1))
+        b = np.concatenate([np.zeros(len(a) - len(b)), b])
+        return cls(b / a[0], a / a[0])
+
+    @property
+    def order(self) -> int:
+        """Number of states."""
+        return len(self.a) - 1
+
     def packed(self) -> NDArray[np.float64]:
-        """The flat parameter vector read by :func:`ss_step`."""
+        """The flat parameter vector read by :func:`filter_step`."""
         n = self.order
         if n > MAX_ORDER:
             raise ValueError(f"order {n} exceeds MAX_ORDER = {MAX_ORDER}")
-        p = np.zeros(SS_PARAMS)
-        p[SS_ORDER] = n
-        a = np.zeros((MAX_ORDER, MAX_ORDER))
-        a[:n, :n] = self.A
-        p[SS_A:SS_B] = a.reshape(-1)
-        p[SS_B : SS_B + n] = self.B
-        p[SS_C : SS_C + n] = self.C
-        p[SS_D] = self.D
+        p = np.zeros(DF_PARAMS)
+        p[DF_ORDER] = n
+        p[DF_B : DF_B + n + 1] = self.b
+        p[DF_A : DF_A + n] = self.a[1:]
         return p
 
+    def steady_state(self, u: float) -> NDArray[np.float64]:
+        """The state (length :data:`MAX_ORDER`) of the filter settled at a constant input."""
+        state = np.zeros(MAX_ORDER)
+        if self.order:
+            state[: self.order] = scipy.signal.lfilter_zi(self.b, self.a) * u
+        return state
 
-@njit(cache=True)
-def ss_output(p: NDArray[np.float64], state: NDArray[np.float64], u: float) -> float:
-    """Output ``y = C x + D u`` of a packed system, without advancing it."""
-    n = int(p[SS_ORDER])
-    y = p[SS_D] * u
-    for i in range(n):
-        y += p[SS_C + i] * state[i]
+
+@njit(cache=True, inline="always", error_model="numpy")
+def filter_step(p: NDArray[np.float64], state: NDArray[np.float64], u: float) -> float:
+    """One sample of a packed :class:`DigitalFilter`: returns ``y[k]``, advances ``state``."""
+    n = int(p[DF_ORDER])
+    if n == 0:
+        return p[DF_B] * u
+    y = p[DF_B] * u + state[0]
+    for i in range(n - 1):
+        state[i] = state[i + 1] + p[DF_B + i + 1] * u - p[DF_A + i] * y
+    state[n - 1] = p[DF_B + n] * u - p[DF_A + n - 1] * y
     return y
-
-
-@njit(cache=True)
-def ss_advance(p: NDArray[np.float64], state: NDArray[np.float64], u: float) -> None:
-    """Advance a packed discrete system one sample: ``x <- A x + B u`` (in place)."""
-    n = int(p[SS_ORDER])
-    # The new state is built in the scratch half of the vector so nothing is allocated.
-    for i in range(n):
-        acc = p[SS_B + i] * u
-        row = SS_A + i * MAX_ORDER
-        for j in range(n):
-            acc += p[row + j] * state[j]
-        state[MAX_ORDER + i] = acc
-    for i in range(n):
-        state[i] = state[MAX_ORDER + i]
-
-
-@njit(cache=True)
-def ss_step(p: NDArray[np.float64], state: NDArray[np.float64], u: float) -> float:
-    """One sample of a packed discrete system: returns ``y[k]`` and advances the state."""
-    y = ss_output(p, state, u)
-    ss_advance(p, state, u)
-    return y
-
-
-SS_STATE = 2 * MAX_ORDER
-"""Length of a packed state vector: the states plus scratch space for the update."""
-
-
-def packed_state(system: StateSpace, u: float = 0.0) -> NDArray[np.float64]:
-    """A packed state vector (with scratch space) at the equilibrium for input ``u``."""
-    state = np.zeros(SS_STATE)
-    state[: system.order] = system.steady_state(u)
-    return state

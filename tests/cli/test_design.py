@@ -76,7 +76,7 @@ def test_design_prints_summary(tmp_path: Path, small_config: Path, capsys) -> No
     assert "remark1" in stdout and "f_gmc" in stdout
 
 
-def test_q_filter_fragment_loads_and_passes(tmp_path: Path, capsys) -> None:
+def test_q_filter_fragment_loads_and_passes(tmp_path: Path, small_config: Path, capsys) -> None:
     code, stdout, _ = run(
         ["design", "q-filter", "--disturbance-bandwidth", "0.1", "--out", str(tmp_path), "--json"],
         capsys,
@@ -84,7 +84,7 @@ def test_q_filter_fragment_loads_and_passes(tmp_path: Path, capsys) -> None:
     assert code == 0
     fragment = json.loads(stdout)["fragment"]
     path = tmp_path / "q.toml"
-    path.write_text(fragment)
+    path.write_text(small_config.read_text() + fragment)
     config = load_config(path=path)
     assert config.dob.disturbance_bandwidth_hz == 0.1
     assert (tmp_path / "q_filter_tradeoff.png").exists()

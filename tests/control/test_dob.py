@@ -73,7 +73,7 @@ def test_dc_estimate_is_x_minus_f_over_stiffness() -> None:
     p = observer.params()
     state = observer.initial_state(0.5, 0.04)
     values = [dob_step(p, state, 0.5, 0.04) for _ in range(100)]
-    np.testing.assert_allclose(values, observer.steady_estimate(0.5, 0.04), rtol=1e-12)
+    np.testing.assert_allclose(values, observer.steady_estimate(0.5, 0.04), rtol=1e-9)
 
 
 def test_q_inverse_is_q_over_pfn() -> None:

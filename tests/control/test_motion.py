@@ -33,17 +33,18 @@ def test_closed_inner_loop_tracks_like_gm(ideal_config, frequency_hz: float) -> 
     stage = StageModel.from_config(ideal_config)
     n_sub = ideal_config.simulation.plant_substeps
     p, sp = controller.params(), stage.params()
-    state, stage_state = controller.initial_state(0.0), stage.initial_state(0.0)
+    state = controller.initial_state(0.0)
+    position, velocity = 0.0, 0.0
     w = 2 * np.pi * frequency_hz
     n = round(6 / frequency_hz / TS)
     t = np.arange(n) * TS
     reference = 0.1 * np.sin(w * t)
     x = np.empty(n)
     for k in range(n):
-        x[k] = stage_state[0]
-        u = motion_step(p, state, reference[k], x[k])
+        x[k] = position
+        u = motion_step(p, state, reference[k], position)
         for _ in range(n_sub):
-            stage_substep(sp, stage_state, u)
+            position, velocity = stage_substep(sp, position, velocity, u)
     last = t >= 3 / frequency_hz
     basis = np.column_stack([np.sin(w * t[last]), np.cos(w * t[last]), np.ones(last.sum())])
     (a, b, _), *_ = np.linalg.lstsq(basis, x[last], rcond=None)

@@ -8,19 +8,28 @@ import control as ct
 import numpy as np
 import pytest
 
-from headmotion.plant.stage import StageModel, V, X, stage_substep
+from headmotion.plant.stage import StageModel, stage_substep
 
 H = 1e-4
 
 
 def run(model: StageModel, commands: np.ndarray, position: float = 0.0) -> np.ndarray:
     p = model.params()
-    state = model.initial_state(position)
+    x, v = position, 0.0
     out = np.empty(len(commands))
     for i, u in enumerate(commands):
-        out[i] = state[X]
-        stage_substep(p, state, float(u))
+        out[i] = x
+        x, v = stage_substep(p, x, v, float(u))
     return out
+
+
+def settle(
+    model: StageModel, command: float, steps: int, x: float = 0.0, v: float = 0.0
+) -> tuple[float, float]:
+    p = model.params()
+    for _ in range(steps):
+        x, v = stage_substep(p, x, v, command)
+    return x, v
 
 
 @pytest.mark.parametrize("viscous", [0.0, 0.05])
@@ -60,25 +69,17 @@ def test_stiction_holds_inside_breakaway_band(command: float) -> None:
 
 @pytest.mark.parametrize(("command", "coulomb"), [(1.5, 0.4), (-1.5, -0.5)])
 def test_sliding_velocity_is_closed_form(command: float, coulomb: float) -> None:
-    model = StageModel(**FRICTION)
-    p = model.params()
-    state = model.initial_state(0.0)
-    for _ in range(20000):  # 2 s, far beyond the 2 ms time constant
-        stage_substep(p, state, command)
+    _, v = settle(StageModel(**FRICTION), command, 20000)  # 2 s, far beyond the 2 ms lag
     # v' = -a v + b (u - f_c) = 0 at steady state (Stribeck term has decayed)
-    assert state[V] == pytest.approx(2000.0 * (command - coulomb) / 500.0, rel=1e-9)
+    assert v == pytest.approx(2000.0 * (command - coulomb) / 500.0, rel=1e-9)
 
 
 def test_velocity_reversal_sticks_the_stage() -> None:
     model = StageModel(**FRICTION)
-    p = model.params()
-    state = model.initial_state(0.0)
-    for _ in range(1000):
-        stage_substep(p, state, 1.0)
-    assert state[V] > 0.0
-    for _ in range(2000):
-        stage_substep(p, state, 0.0)  # friction alone decelerates it to rest
-    assert state[V] == 0.0
+    x, v = settle(model, 1.0, 1000)
+    assert v > 0.0
+    _, v = settle(model, 0.0, 2000, x, v)  # friction alone decelerates it to rest
+    assert v == 0.0
 
 
 def test_command_saturation_and_travel_limits() -> None:

@@ -160,7 +160,7 @@ class CascadeController:
         return float(self.state[POSITION_REFERENCE])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def cascade_step(
     p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float, mode: int
 ) -> float:

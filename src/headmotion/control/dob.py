@@ -4,7 +4,8 @@
 
 P_fn^-1 is improper (relative degree -1), so the observer is built as two proper filters, Q and
 Q P_fn^-1 (relative degree 1 for the second-order Q), each discretised once from its continuous
-form (Tustin by default) and run as a packed state-space filter at the control rate.
+form (Tustin by default) and run at the control rate as a direct-form-II-transposed filter
+(the form ``scipy.signal.lfilter`` uses).
 """
 
 from __future__ import annotations
@@ -18,17 +19,17 @@ from numba import njit
 from numpy.typing import NDArray
 
 from headmotion.config import Config
-from headmotion.lti import SS_PARAMS, SS_STATE, Method, StateSpace, packed_state, ss_step
+from headmotion.lti import DF_PARAMS, MAX_ORDER, DigitalFilter, Method, StateSpace, filter_step
 
 # parameter layout
 Q_FILTER = 0
-Q_INVERSE = SS_PARAMS
-N_PARAMS = 2 * SS_PARAMS
+Q_INVERSE = DF_PARAMS
+N_PARAMS = 2 * DF_PARAMS
 
 # state layout
 Q_FILTER_STATE = 0
-Q_INVERSE_STATE = SS_STATE
-N_STATE = 2 * SS_STATE
+Q_INVERSE_STATE = MAX_ORDER
+N_STATE = 2 * MAX_ORDER
 
 
 @dataclass(frozen=True)
@@ -126,20 +127,22 @@ class DisturbanceObserver:
         num, den = self.q_inverse_coefficients()
         return StateSpace.from_tf(num, den).discretize(self.ts, self.method)
 
+    def filters(self) -> tuple[DigitalFilter, DigitalFilter]:
+        """The difference equations of Q and Q P_fn^-1."""
+        return (
+            DigitalFilter.from_state_space(self.q_filter_discrete()),
+            DigitalFilter.from_state_space(self.q_inverse_discrete()),
+        )
+
     def params(self) -> NDArray[np.float64]:
         """The packed parameter vector read by :func:`dob_step`."""
-        return np.concatenate(
-            [self.q_filter_discrete().packed(), self.q_inverse_discrete().packed()]
-        )
+        q_filter, q_inverse = self.filters()
+        return np.concatenate([q_filter.packed(), q_inverse.packed()])
 
     def initial_state(self, position: float, force: float) -> NDArray[np.float64]:
         """Both filters in equilibrium with constant position (mm) and force (N) inputs."""
-        return np.concatenate(
-            [
-                packed_state(self.q_filter_discrete(), position),
-                packed_state(self.q_inverse_discrete(), force),
-            ]
-        )
+        q_filter, q_inverse = self.filters()
+        return np.concatenate([q_filter.steady_state(position), q_inverse.steady_state(force)])
 
     def steady_estimate(self, position: float, force: float) -> float:
         """The estimate for constant inputs: ``x - F / P_fn(0)``."""
@@ -150,13 +153,13 @@ class DisturbanceObserver:
         return float(dob_step(self.params(), state, position, force))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def dob_step(
     p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float
 ) -> float:
     """One sample of the DOB: ``Q x - Q P_fn^-1 F`` in mm."""
-    filtered_position = ss_step(
+    filtered_position = filter_step(
         p[Q_FILTER:Q_INVERSE], state[Q_FILTER_STATE:Q_INVERSE_STATE], position
     )
-    filtered_force = ss_step(p[Q_INVERSE:N_PARAMS], state[Q_INVERSE_STATE:N_STATE], force)
+    filtered_force = filter_step(p[Q_INVERSE:N_PARAMS], state[Q_INVERSE_STATE:N_STATE], force)
     return filtered_position - filtered_force

@@ -39,13 +39,13 @@ K_HAT = 0
 N_STATE = 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def saturate(value: float) -> float:
     """``value`` clipped to [-1, 1]: the boundary-layer version of sign."""
     return min(max(value, -1.0), 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def coulomb_compensation(p: NDArray[np.float64], velocity: float) -> float:
     """The asymmetric Coulomb compensation for the estimated velocity (mm/s), in V."""
     if p[FC_ENABLED] == 0.0:
@@ -54,7 +54,7 @@ def coulomb_compensation(p: NDArray[np.float64], velocity: float) -> float:
     return p[SIGMA] * direction - p[DELTA] * abs(direction)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def smooth_projection(update: float, estimate: float, upper: float, width: float) -> float:
     """Smooth projection of ``update`` keeping ``estimate`` within ``[0, upper + width]``.
 
@@ -68,7 +68,7 @@ def smooth_projection(update: float, estimate: float, upper: float, width: float
     return update
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def sliding_mode_step(
     p: NDArray[np.float64], state: NDArray[np.float64], integral: float, error: float, rate: float
 ) -> float:

@@ -140,7 +140,7 @@ class MotionController:
         return self.gains.kp + self.gains.ki / s + derivative
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def motion_step(
     p: NDArray[np.float64], state: NDArray[np.float64], reference: float, position: float
 ) -> float:

@@ -50,19 +50,19 @@ def derivative_coefficients(kd: float, tf: float, ts: float) -> tuple[float, flo
     return 0.0, kd / ts
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def tustin_integral(integral: float, error: float, prev_error: float, ts: float) -> float:
     """The trapezoidal update of the error integral."""
     return integral + 0.5 * ts * (error + prev_error)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def filtered_derivative(a: float, b: float, prev: float, error: float, prev_error: float) -> float:
     """The discrete filtered derivative term."""
     return a * prev + b * (error - prev_error)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def limit_with_antiwindup(
     output: float,
     ki: float,
@@ -89,7 +89,7 @@ def limit_with_antiwindup(
     return output, integral_new
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def pid_step(
     p: NDArray[np.float64], state: NDArray[np.float64], error: float, feedforward: float
 ) -> float:

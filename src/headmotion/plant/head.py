@@ -232,7 +232,7 @@ def parse_head_motion(spec: str) -> HeadMotion:
     return read_head_motion_csv(spec)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def head_position(p: NDArray[np.float64], samples: NDArray[np.float64], t: float) -> float:
     """Evaluate a head-motion program at time ``t`` (s)."""
     if p[KIND] == SINES:
@@ -250,3 +250,58 @@ def head_position(p: NDArray[np.float64], samples: NDArray[np.float64], t: float
     k = int(position)
     frac = position - k
     return samples[k] + frac * (samples[k + 1] - samples[k])
+
+
+PHASORS = 2 * MAX_SINES
+"""Length of the phasor and rotation arrays of :func:`head_start` and :func:`head_advance`."""
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def head_rotation(p: NDArray[np.float64], step: float, rotation: NDArray[np.float64]) -> None:
+    """The per-``step`` rotations ``(sin, cos)(w_i step)`` of a sine program's phasors."""
+    if p[KIND] == SINES:
+        for i in range(int(p[COUNT])):
+            omega = p[TERMS + 3 * i + 1]
+            rotation[2 * i] = math.sin(omega * step)
+            rotation[2 * i + 1] = math.cos(omega * step)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def head_start(
+    p: NDArray[np.float64], samples: NDArray[np.float64], t: float, phasor: NDArray[np.float64]
+) -> float:
+    """d(t), and the phasors from which :func:`head_advance` steps on.
+
+    For sines the phasors ``(sin, cos)`` of every term are computed exactly at ``t`` and each
+    later step is a rotation (four multiplications instead of a sine); re-starting every
+    control period keeps the rounding drift of the rotations to a few ulps.
+    """
+    if p[KIND] == SINES:
+        for i in range(int(p[COUNT])):
+            base = TERMS + 3 * i
+            angle = p[base + 1] * t + p[base + 2]
+            phasor[2 * i] = math.sin(angle)
+            phasor[2 * i + 1] = math.cos(angle)
+    return head_position(p, samples, t)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def head_advance(
+    p: NDArray[np.float64],
+    samples: NDArray[np.float64],
+    t: float,
+    phasor: NDArray[np.float64],
+    rotation: NDArray[np.float64],
+) -> float:
+    """d at ``t``, one rotation step after the previous call (or :func:`head_start`)."""
+    if p[KIND] != SINES:
+        return head_position(p, samples, t)
+    d = p[OFFSET]
+    for i in range(int(p[COUNT])):
+        s, c = phasor[2 * i], phasor[2 * i + 1]
+        rs, rc = rotation[2 * i], rotation[2 * i + 1]
+        s, c = s * rc + c * rs, c * rc - s * rs
+        phasor[2 * i] = s
+        phasor[2 * i + 1] = c
+        d += p[TERMS + 3 * i] * s
+    return d

@@ -24,7 +24,7 @@ _S11 = np.uint64(11)
 _TWO_POW_53 = 9007199254740992.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def splitmix64(value: np.uint64) -> np.uint64:
     """The SplitMix64 finaliser of ``value``: a 64-bit mix with full avalanche."""
     z = value + _GOLDEN
@@ -33,14 +33,14 @@ def splitmix64(value: np.uint64) -> np.uint64:
     return z ^ (z >> _S31)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def uniform_open(key: np.uint64, counter: np.uint64) -> float:
     """A uniform draw in (0, 1) for ``(key, counter)``."""
     bits = splitmix64(key ^ splitmix64(counter))
     return ((bits >> _S11) + 0.5) / _TWO_POW_53
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def normal_pair(seed: int, sample: int) -> tuple[float, float]:
     """Two independent standard normal draws for sample ``sample`` of stream ``seed``."""
     key = splitmix64(np.uint64(seed))

@@ -46,7 +46,7 @@ class SensorModel:
         return np.array([self.noise_std, self.resolution, self.bias], dtype=float)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def quantise(value: float, step: float) -> float:
     """Round ``value`` to the nearest multiple of ``step`` (no-op for ``step == 0``)."""
     if step > 0.0:
@@ -54,7 +54,7 @@ def quantise(value: float, step: float) -> float:
     return value
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def sensor_reading(p: NDArray[np.float64], true_value: float, standard_normal: float) -> float:
     """What the sensor reports for ``true_value`` given one standard normal draw."""
     return quantise(true_value + p[BIAS] + p[NOISE_STD] * standard_normal, p[RESOLUTION])

@@ -135,26 +135,27 @@ class StageModel:
         return state
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def friction_voltage(p: NDArray[np.float64], v: float) -> float:
     """Sliding friction at velocity ``v != 0`` as the voltage that cancels it."""
     ratio = v / p[STRIBECK_V]
-    stribeck = math.exp(-ratio * ratio)
+    # beyond ~6 Stribeck velocities exp(-r^2) < 1e-17: below the rounding of the Coulomb level
+    stribeck = math.exp(-ratio * ratio) if ratio * ratio < 40.0 else 0.0
     if v > 0.0:
         return p[COULOMB_FWD] + (p[STATIC_FWD] - p[COULOMB_FWD]) * stribeck
     return -(p[COULOMB_BWD] + (p[STATIC_BWD] - p[COULOMB_BWD]) * stribeck)
 
 
-@njit(cache=True)
-def stage_substep(p: NDArray[np.float64], state: NDArray[np.float64], command: float) -> None:
-    """Advance the stage one plant sub-step with the command held (in place)."""
+@njit(cache=True, inline="always", error_model="numpy")
+def stage_substep(
+    p: NDArray[np.float64], x: float, v: float, command: float
+) -> tuple[float, float]:
+    """The stage position and velocity one plant sub-step later, with the command held."""
     u = min(max(command, -p[U_LIMIT]), p[U_LIMIT])
-    x = state[X]
-    v = state[V]
     if p[HAS_FRICTION] != 0.0:
         if v == 0.0:
             if -p[STATIC_BWD] <= u <= p[STATIC_FWD]:
-                return  # stuck: friction balances the command
+                return x, 0.0  # stuck: friction balances the command
             friction = p[STATIC_FWD] if u > 0.0 else -p[STATIC_BWD]
         else:
             friction = friction_voltage(p, v)
@@ -166,10 +167,7 @@ def stage_substep(p: NDArray[np.float64], state: NDArray[np.float64], command: f
     if p[HAS_FRICTION] != 0.0 and v * v_new < 0.0:
         v_new = 0.0  # the velocity reversed inside the sub-step: the stage sticks
     if x_new > p[X_MAX]:
-        x_new = p[X_MAX]
-        v_new = 0.0
-    elif x_new < p[X_MIN]:
-        x_new = p[X_MIN]
-        v_new = 0.0
-    state[X] = x_new
-    state[V] = v_new
+        return p[X_MAX], 0.0
+    if x_new < p[X_MIN]:
+        return p[X_MIN], 0.0
+    return x_new, v_new

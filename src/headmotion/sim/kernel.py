@@ -5,13 +5,16 @@ Per control period ``[t_k, t_k+1)``:
 1. the sensors read the stage position and the contact force at ``t_k``;
 2. :func:`~headmotion.control.cascade.cascade_step` computes the command ``u_k``;
 3. the plant is integrated over the period in ``plant_substeps`` fixed sub-steps with ``u_k``
-   held: the stage first, then the membrane, driven by the mean of the indentation at the
-   start and end of the sub-step (second-order accurate for a smoothly varying indentation).
+   held: the stage sub-step by sub-step (friction switches), the membrane in one fused update
+   from each sub-step's load, the mean of the indentation at its start and end (second-order
+   accurate for a smoothly varying indentation).
 
 Metrics are accumulated over the steady-state window ``k >= window_start`` and time series are
-written to a caller-provided array, so the loop allocates nothing. :func:`run_batch` runs many
-scenarios in parallel with ``numba.prange``; each scenario's noise is a pure function of its
-seed and sample index, so results do not depend on threads or chunking.
+written to a caller-provided array; the loop allocates nothing, and the per-sample blocks are
+inlined into it (``inline="always"``), so it carries no call or array-view overhead.
+:func:`run_batch` runs many scenarios in parallel with ``numba.prange``; each scenario's noise
+is a pure function of its seed and sample index, so results do not depend on threads or
+chunking.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from numpy.typing import NDArray
 
 from headmotion.control import cascade
 from headmotion.plant import contact, sensors, stage
-from headmotion.plant.head import head_position
+from headmotion.plant.head import PHASORS, head_advance, head_rotation, head_start
 from headmotion.plant.noise import normal_pair
 
 # plant parameter layout
@@ -77,7 +80,7 @@ RECORD_COLUMNS = (
 )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_scenario(
     control_p: NDArray[np.float64],
     control_s: NDArray[np.float64],
@@ -106,41 +109,51 @@ def run_scenario(
     contact_p = plant_p[CONTACT:FORCE_SENSOR]
     force_sensor_p = plant_p[FORCE_SENSOR:ENCODER]
     encoder_p = plant_p[ENCODER:N_PLANT_PARAMS]
-    stage_s = plant_s[STAGE_STATE:CONTACT_STATE]
     contact_s = plant_s[CONTACT_STATE:N_PLANT_STATE]
     force_reference = control_p[cascade.FORCE_REFERENCE]
+    one_sided = contact_p[contact.ONE_SIDED] != 0.0
+    noisy = force_sensor_p[sensors.NOISE_STD] != 0.0 or encoder_p[sensors.NOISE_STD] != 0.0
+    noise_force = noise_position = 0.0
     n_record = record.shape[0]
-    for i in range(N_METRICS):
-        metrics[i] = 0.0
+    # per-scenario scratch, allocated once, outside the control loop
+    phasor = np.empty(PHASORS)
+    rotation = np.empty(PHASORS)
+    loads = np.empty(n_sub)
+    head_rotation(head_p, h, rotation)
 
-    head = head_position(head_p, head_samples, 0.0)
+    # the stage state and the window sums live in registers during the loop
+    position = plant_s[STAGE_STATE + stage.X]
+    velocity = plant_s[STAGE_STATE + stage.V]
+    force_sq = force_max = force_sum = 0.0
+    true_sq = true_max = estimate_sq = estimate_max = 0.0
+    lost_steps = 0
     for k in range(n_steps):
         t = k * ts
-        position = stage_s[stage.X]
+        head = head_start(head_p, head_samples, t, phasor)
         true_force = contact.contact_force(contact_p, contact_s, position - head)
-        noise_force, noise_position = normal_pair(seed, k)
+        if noisy:
+            noise_force, noise_position = normal_pair(seed, k)
         measured_force = sensors.sensor_reading(force_sensor_p, true_force, noise_force)
         measured_position = sensors.sensor_reading(encoder_p, position, noise_position)
         command = cascade.cascade_step(
             control_p, control_s, measured_position, measured_force, mode
         )
         estimate = control_s[cascade.DISTURBANCE_ESTIMATE]
-        in_contact = true_force > 0.0 or contact_p[contact.ONE_SIDED] == 0.0
+        in_contact = true_force > 0.0 or not one_sided
 
         if k >= window_start:
             force_error = measured_force - force_reference
             true_error = true_force - force_reference
             estimate_error = estimate - head
-            metrics[FORCE_ERROR_SUM] += force_error
-            metrics[FORCE_ERROR_SQ] += force_error * force_error
-            metrics[FORCE_ERROR_MAX] = max(metrics[FORCE_ERROR_MAX], abs(force_error))
-            metrics[TRUE_FORCE_ERROR_SQ] += true_error * true_error
-            metrics[TRUE_FORCE_ERROR_MAX] = max(metrics[TRUE_FORCE_ERROR_MAX], abs(true_error))
-            metrics[ESTIMATE_ERROR_SQ] += estimate_error * estimate_error
-            metrics[ESTIMATE_ERROR_MAX] = max(metrics[ESTIMATE_ERROR_MAX], abs(estimate_error))
-            metrics[WINDOW_STEPS] += 1.0
+            force_sum += force_error
+            force_sq += force_error * force_error
+            force_max = max(force_max, abs(force_error))
+            true_sq += true_error * true_error
+            true_max = max(true_max, abs(true_error))
+            estimate_sq += estimate_error * estimate_error
+            estimate_max = max(estimate_max, abs(estimate_error))
             if not in_contact:
-                metrics[CONTACT_LOST_STEPS] += 1.0
+                lost_steps += 1
 
         if n_record > 0 and k % record_every == 0:
             row = k // record_every
@@ -156,14 +169,26 @@ def run_scenario(
                 record[row, REC_CONTACT] = 1.0 if in_contact else 0.0
                 record[row, REC_POSITION_REFERENCE] = control_s[cascade.POSITION_REFERENCE]
 
+        # the stage needs every sub-step (friction); the membrane, linear in its load, takes
+        # the period's sub-step loads in one fused update
         for j in range(n_sub):
-            indentation_start = stage_s[stage.X] - head
-            stage.stage_substep(stage_p, stage_s, command)
-            head = head_position(head_p, head_samples, t + (j + 1) * h)
-            indentation_end = stage_s[stage.X] - head
-            contact.contact_substep(
-                contact_p, contact_s, 0.5 * (indentation_start + indentation_end)
-            )
+            indentation_start = position - head
+            position, velocity = stage.stage_substep(stage_p, position, velocity, command)
+            head = head_advance(head_p, head_samples, t + (j + 1) * h, phasor, rotation)
+            loads[j] = contact.membrane_load(contact_p, 0.5 * (indentation_start + position - head))
+        contact.contact_period(contact_p, contact_s, loads)
+
+    plant_s[STAGE_STATE + stage.X] = position
+    plant_s[STAGE_STATE + stage.V] = velocity
+    metrics[FORCE_ERROR_SQ] = force_sq
+    metrics[FORCE_ERROR_MAX] = force_max
+    metrics[FORCE_ERROR_SUM] = force_sum
+    metrics[TRUE_FORCE_ERROR_SQ] = true_sq
+    metrics[TRUE_FORCE_ERROR_MAX] = true_max
+    metrics[ESTIMATE_ERROR_SQ] = estimate_sq
+    metrics[ESTIMATE_ERROR_MAX] = estimate_max
+    metrics[CONTACT_LOST_STEPS] = lost_steps
+    metrics[WINDOW_STEPS] = max(n_steps - window_start, 0)
 
 
 @njit(cache=True, parallel=True)
