@@ -149,13 +149,18 @@ class DigitalFilter:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def filter_step(p: NDArray[np.float64], state: NDArray[np.float64], u: float) -> float:
-    """One sample of a packed :class:`DigitalFilter`: returns ``y[k]``, advances ``state``."""
-    n = int(p[DF_ORDER])
+def filter_step(
+    p: NDArray[np.float64], state: NDArray[np.float64], u: float, p_at: int = 0, s_at: int = 0
+) -> float:
+    """One sample of a packed :class:`DigitalFilter`: returns ``y[k]``, advances ``state``.
+
+    ``p_at`` and ``s_at`` locate the filter inside larger parameter and state vectors.
+    """
+    n = int(p[p_at + DF_ORDER])
     if n == 0:
-        return p[DF_B] * u
-    y = p[DF_B] * u + state[0]
+        return p[p_at + DF_B] * u
+    y = p[p_at + DF_B] * u + state[s_at + 0]
     for i in range(n - 1):
-        state[i] = state[i + 1] + p[DF_B + i + 1] * u - p[DF_A + i] * y
-    state[n - 1] = p[DF_B + n] * u - p[DF_A + n - 1] * y
+        state[s_at + i] = state[s_at + i + 1] + p[p_at + DF_B + i + 1] * u - p[p_at + DF_A + i] * y
+    state[s_at + n - 1] = p[p_at + DF_B + n] * u - p[p_at + DF_A + n - 1] * y
     return y

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.stats
+from numba import njit
 
-from headmotion.plant.noise import normal_pair
-from headmotion.plant.sensors import SensorModel, quantise, sensor_reading
+from headmotion.plant.noise import keyed_standard_normal, normal_pair, stream_key
+from headmotion.plant.sensors import SensorModel, sensor_reading
 
 
 @pytest.mark.parametrize(
@@ -15,7 +16,8 @@ from headmotion.plant.sensors import SensorModel, quantise, sensor_reading
     [(0.04004, 1e-4, 0.04), (0.00016, 1e-4, 0.0002), (-0.26, 0.1, -0.3), (0.123, 0.0, 0.123)],
 )
 def test_quantise(value: float, step: float, expected: float) -> None:
-    assert quantise(value, step) == pytest.approx(expected, abs=1e-15)
+    p = SensorModel(resolution=step).params()
+    assert sensor_reading(p, value, 0.0) == pytest.approx(expected, abs=1e-15)
 
 
 def test_reading_statistics() -> None:
@@ -41,3 +43,13 @@ def test_noise_is_standard_normal_and_independent() -> None:
 def test_noise_is_a_pure_function_of_seed_and_sample() -> None:
     assert normal_pair(5, 123456) == normal_pair(5, 123456)
     assert normal_pair(5, 1) != normal_pair(6, 1)
+
+
+@njit
+def first_draws(seed: int, n: int) -> np.ndarray:
+    key = stream_key(seed)
+    return np.array([keyed_standard_normal(key, k) for k in range(n)])
+
+
+def test_single_draw_equals_first_of_the_pair() -> None:
+    np.testing.assert_array_equal(first_draws(5, 100), [normal_pair(5, k)[0] for k in range(100)])

@@ -11,7 +11,9 @@ Every sample:
    the force controller's output is limited to the stage travel, with anti-windup;
 3. the composite motion controller turns ``x_ref - x`` into the stage command.
 
-:func:`cascade_step` is the one per-sample function used by the simulator and the runtime.
+:func:`cascade_step` is the one per-sample function used by the simulator and the runtime. The
+blocks are addressed by offsets into one parameter and one state vector rather than by array
+views, so a sample does no reference counting.
 """
 
 from __future__ import annotations
@@ -168,17 +170,15 @@ def cascade_step(
 
     The disturbance estimate and the position reference are left in ``state`` for logging.
     """
-    estimate = dob.dob_step(p[DOB:N_PARAMS], state[DOB_STATE:N_STATE], position, force)
+    estimate = dob.dob_step(p, state, position, force, DOB, DOB_STATE)
     if mode == 0:
         reference = state[HOLD_POSITION]
     else:
         feedforward = estimate if mode == 2 else 0.0
         reference = pid.pid_step(
-            p[FORCE:DOB], state[FORCE_STATE:DOB_STATE], p[FORCE_REFERENCE] - force, feedforward
+            p, state, p[FORCE_REFERENCE] - force, feedforward, FORCE, FORCE_STATE
         )
-    command = motion.motion_step(
-        p[MOTION:FORCE], state[MOTION_STATE:FORCE_STATE], reference, position
-    )
+    command = motion.motion_step(p, state, reference, position, MOTION, MOTION_STATE)
     state[DISTURBANCE_ESTIMATE] = estimate
     state[POSITION_REFERENCE] = reference
     return command

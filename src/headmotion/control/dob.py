@@ -155,11 +155,18 @@ class DisturbanceObserver:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def dob_step(
-    p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    position: float,
+    force: float,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
-    """One sample of the DOB: ``Q x - Q P_fn^-1 F`` in mm."""
-    filtered_position = filter_step(
-        p[Q_FILTER:Q_INVERSE], state[Q_FILTER_STATE:Q_INVERSE_STATE], position
-    )
-    filtered_force = filter_step(p[Q_INVERSE:N_PARAMS], state[Q_INVERSE_STATE:N_STATE], force)
+    """One sample of the DOB: ``Q x - Q P_fn^-1 F`` in mm.
+
+    ``p_at`` and ``s_at`` locate the block in larger parameter and state vectors (the cascade's);
+    offsets instead of array views keep the per-sample path free of reference counting.
+    """
+    filtered_position = filter_step(p, state, position, p_at + Q_FILTER, s_at + Q_FILTER_STATE)
+    filtered_force = filter_step(p, state, force, p_at + Q_INVERSE, s_at + Q_INVERSE_STATE)
     return filtered_position - filtered_force

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 FC_ENABLED = 0
 SIGMA = 1
 DELTA = 2
-SIGN_BAND = 3
+INV_SIGN_BAND = 3  # 1 / velocity band of the smoothed sign
 SMC_ENABLED = 4
 RHO = 5
 BOUNDARY = 6
@@ -32,7 +32,8 @@ W_INTEGRAL = 9  # sliding weights P B for [int e, e, e']
 W_ERROR = 10
 W_RATE = 11
 TS = 12
-N_PARAMS = 13
+INV_BOUNDARY = 13  # 1 / boundary layer
+N_PARAMS = 14
 
 # state layout
 K_HAT = 0
@@ -46,12 +47,15 @@ def saturate(value: float) -> float:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def coulomb_compensation(p: NDArray[np.float64], velocity: float) -> float:
-    """The asymmetric Coulomb compensation for the estimated velocity (mm/s), in V."""
-    if p[FC_ENABLED] == 0.0:
+def coulomb_compensation(p: NDArray[np.float64], velocity: float, p_at: int = 0) -> float:
+    """The asymmetric Coulomb compensation for the estimated velocity (mm/s), in V.
+
+    ``p_at`` locates the block inside a larger parameter vector.
+    """
+    if p[p_at + FC_ENABLED] == 0.0:
         return 0.0
-    direction = saturate(velocity / p[SIGN_BAND])
-    return p[SIGMA] * direction - p[DELTA] * abs(direction)
+    direction = saturate(velocity * p[p_at + INV_SIGN_BAND])
+    return p[p_at + SIGMA] * direction - p[p_at + DELTA] * abs(direction)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -70,17 +74,28 @@ def smooth_projection(update: float, estimate: float, upper: float, width: float
 
 @njit(cache=True, inline="always", error_model="numpy")
 def sliding_mode_step(
-    p: NDArray[np.float64], state: NDArray[np.float64], integral: float, error: float, rate: float
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    integral: float,
+    error: float,
+    rate: float,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
-    """The adaptive sliding-mode term for the error state ``E``, in V; adapts ``k_s``."""
-    if p[SMC_ENABLED] == 0.0:
+    """The adaptive sliding-mode term for the error state ``E``, in V; adapts ``k_s``.
+
+    ``p_at`` and ``s_at`` locate the block inside larger parameter and state vectors.
+    """
+    if p[p_at + SMC_ENABLED] == 0.0:
         return 0.0
-    s = p[W_INTEGRAL] * integral + p[W_ERROR] * error + p[W_RATE] * rate
-    k_hat = state[K_HAT]
-    output = k_hat * saturate(s / p[BOUNDARY])
-    excess = abs(s) - p[BOUNDARY]
+    s = p[p_at + W_INTEGRAL] * integral + p[p_at + W_ERROR] * error + p[p_at + W_RATE] * rate
+    k_hat = state[s_at + K_HAT]
+    output = k_hat * saturate(s * p[p_at + INV_BOUNDARY])
+    excess = abs(s) - p[p_at + BOUNDARY]
     if excess > 0.0:
-        k_hat += p[TS] * smooth_projection(p[RHO] * excess, k_hat, p[K_MAX], p[PROJ_WIDTH])
+        k_hat += p[p_at + TS] * smooth_projection(
+            p[p_at + RHO] * excess, k_hat, p[p_at + K_MAX], p[p_at + PROJ_WIDTH]
+        )
         # a large discrete step could jump past the band the continuous law never leaves
-        state[K_HAT] = min(k_hat, p[K_MAX] + p[PROJ_WIDTH])
+        state[s_at + K_HAT] = min(k_hat, p[p_at + K_MAX] + p[p_at + PROJ_WIDTH])
     return output

@@ -35,9 +35,10 @@ KD = 2
 RATE_A = 3  # unit-gain derivative filter coefficients
 RATE_B = 4
 TS = 5
+INV_TS = 8  # 1 / Ts: the velocity estimate multiplies, never divides
 U_LIMIT = 6
 VELOCITY_A = 7  # velocity-estimate low-pass pole
-FRICTION = 8
+FRICTION = 9
 N_PARAMS = FRICTION + friction.N_PARAMS
 
 # state layout
@@ -101,6 +102,7 @@ class MotionController:
         rate_a, rate_b = derivative_coefficients(1.0, self.derivative_filter_s, self.ts)
         p[KP], p[KI], p[KD] = self.gains.kp, self.gains.ki, self.gains.kd
         p[RATE_A], p[RATE_B], p[TS] = rate_a, rate_b, self.ts
+        p[INV_TS] = 1.0 / self.ts
         p[U_LIMIT] = self.command_limit
         p[VELOCITY_A] = (
             math.exp(-self.ts / self.velocity_filter_s) if self.velocity_filter_s else 0.0
@@ -109,10 +111,11 @@ class MotionController:
         f[friction.FC_ENABLED] = float(self.friction_compensation)
         f[friction.SIGMA] = self.sigma
         f[friction.DELTA] = self.delta
-        f[friction.SIGN_BAND] = self.sign_band
+        f[friction.INV_SIGN_BAND] = 1.0 / self.sign_band
         f[friction.SMC_ENABLED] = float(self.sliding_mode)
         f[friction.RHO] = self.adaptive_gain
         f[friction.BOUNDARY] = self.boundary_layer
+        f[friction.INV_BOUNDARY] = 1.0 / self.boundary_layer
         f[friction.K_MAX] = self.switching_gain_max
         f[friction.PROJ_WIDTH] = self.projection_width
         f[friction.W_INTEGRAL : friction.W_RATE + 1] = self.gains.sliding_weights
@@ -142,25 +145,44 @@ class MotionController:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def motion_step(
-    p: NDArray[np.float64], state: NDArray[np.float64], reference: float, position: float
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    reference: float,
+    position: float,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
-    """One sample of the composite motion controller: the stage command in V."""
+    """One sample of the composite motion controller: the stage command in V.
+
+    ``p_at`` and ``s_at`` locate the block inside larger parameter and state vectors.
+    """
     error = reference - position
-    integral = tustin_integral(state[INTEGRAL], error, state[PREV_ERROR], p[TS])
-    rate = filtered_derivative(p[RATE_A], p[RATE_B], state[RATE], error, state[PREV_ERROR])
-    raw_velocity = (position - state[PREV_POSITION]) / p[TS]
-    velocity = p[VELOCITY_A] * state[VELOCITY] + (1.0 - p[VELOCITY_A]) * raw_velocity
-    command = p[KP] * error + p[KI] * integral + p[KD] * rate
-    command += friction.coulomb_compensation(p[FRICTION:], velocity)
+    integral = tustin_integral(
+        state[s_at + INTEGRAL], error, state[s_at + PREV_ERROR], p[p_at + TS]
+    )
+    rate = filtered_derivative(
+        p[p_at + RATE_A], p[p_at + RATE_B], state[s_at + RATE], error, state[s_at + PREV_ERROR]
+    )
+    raw_velocity = (position - state[s_at + PREV_POSITION]) * p[p_at + INV_TS]
+    velocity = (
+        p[p_at + VELOCITY_A] * state[s_at + VELOCITY] + (1.0 - p[p_at + VELOCITY_A]) * raw_velocity
+    )
+    command = p[p_at + KP] * error + p[p_at + KI] * integral + p[p_at + KD] * rate
+    command += friction.coulomb_compensation(p, velocity, p_at + FRICTION)
     command += friction.sliding_mode_step(
-        p[FRICTION:], state[FRICTION_STATE:], integral, error, rate
+        p, state, integral, error, rate, p_at + FRICTION, s_at + FRICTION_STATE
     )
     command, integral = limit_with_antiwindup(
-        command, p[KI], state[INTEGRAL], integral, -p[U_LIMIT], p[U_LIMIT]
+        command,
+        p[p_at + KI],
+        state[s_at + INTEGRAL],
+        integral,
+        -p[p_at + U_LIMIT],
+        p[p_at + U_LIMIT],
     )
-    state[INTEGRAL] = integral
-    state[RATE] = rate
-    state[PREV_ERROR] = error
-    state[PREV_POSITION] = position
-    state[VELOCITY] = velocity
+    state[s_at + INTEGRAL] = integral
+    state[s_at + RATE] = rate
+    state[s_at + PREV_ERROR] = error
+    state[s_at + PREV_POSITION] = position
+    state[s_at + VELOCITY] = velocity
     return command

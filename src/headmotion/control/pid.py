@@ -91,20 +91,34 @@ def limit_with_antiwindup(
 
 @njit(cache=True, inline="always", error_model="numpy")
 def pid_step(
-    p: NDArray[np.float64], state: NDArray[np.float64], error: float, feedforward: float
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    error: float,
+    feedforward: float,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
-    """One sample of the PID(F): returns the limited ``feedforward + C(z) error``."""
-    integral = tustin_integral(state[INTEGRAL], error, state[PREV_ERROR], p[TS])
+    """One sample of the PID(F): returns the limited ``feedforward + C(z) error``.
+
+    ``p_at`` and ``s_at`` locate the block inside larger parameter and state vectors.
+    """
+    integral = tustin_integral(
+        state[s_at + INTEGRAL], error, state[s_at + PREV_ERROR], p[p_at + TS]
+    )
     derivative = filtered_derivative(
-        p[DERIV_A], p[DERIV_B], state[DERIVATIVE], error, state[PREV_ERROR]
+        p[p_at + DERIV_A],
+        p[p_at + DERIV_B],
+        state[s_at + DERIVATIVE],
+        error,
+        state[s_at + PREV_ERROR],
     )
-    output = feedforward + p[KP] * error + p[KI] * integral + derivative
+    output = feedforward + p[p_at + KP] * error + p[p_at + KI] * integral + derivative
     output, integral = limit_with_antiwindup(
-        output, p[KI], state[INTEGRAL], integral, p[OUT_MIN], p[OUT_MAX]
+        output, p[p_at + KI], state[s_at + INTEGRAL], integral, p[p_at + OUT_MIN], p[p_at + OUT_MAX]
     )
-    state[INTEGRAL] = integral
-    state[DERIVATIVE] = derivative
-    state[PREV_ERROR] = error
+    state[s_at + INTEGRAL] = integral
+    state[s_at + DERIVATIVE] = derivative
+    state[s_at + PREV_ERROR] = error
     return output
 
 

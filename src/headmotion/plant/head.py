@@ -273,8 +273,8 @@ def head_start(
     """d(t), and the phasors from which :func:`head_advance` steps on.
 
     For sines the phasors ``(sin, cos)`` of every term are computed exactly at ``t`` and each
-    later step is a rotation (four multiplications instead of a sine); re-starting every
-    control period keeps the rounding drift of the rotations to a few ulps.
+    later step is a rotation (four multiplications instead of a sine); re-starting now and then
+    bounds the rounding drift of the rotations.
     """
     if p[KIND] == SINES:
         for i in range(int(p[COUNT])):

@@ -41,12 +41,34 @@ def uniform_open(key: np.uint64, counter: np.uint64) -> float:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def normal_pair(seed: int, sample: int) -> tuple[float, float]:
-    """Two independent standard normal draws for sample ``sample`` of stream ``seed``."""
-    key = splitmix64(np.uint64(seed))
+def stream_key(seed: int) -> np.uint64:
+    """The key of the noise stream of ``seed``; the kernel computes it once per scenario."""
+    return splitmix64(np.uint64(seed))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _radius_angle(key: np.uint64, sample: int) -> tuple[float, float]:
     counter = np.uint64(sample) << np.uint64(1)
     u1 = uniform_open(key, counter)
     u2 = uniform_open(key, counter + np.uint64(1))
-    radius = math.sqrt(-2.0 * math.log(u1))
-    angle = 2.0 * math.pi * u2
+    return math.sqrt(-2.0 * math.log(u1)), 2.0 * math.pi * u2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def keyed_normal_pair(key: np.uint64, sample: int) -> tuple[float, float]:
+    """:func:`normal_pair` for a stream key from :func:`stream_key` (inside compiled code)."""
+    radius, angle = _radius_angle(key, sample)
     return radius * math.cos(angle), radius * math.sin(angle)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def keyed_standard_normal(key: np.uint64, sample: int) -> float:
+    """The first draw of :func:`keyed_normal_pair`, without computing the second."""
+    radius, angle = _radius_angle(key, sample)
+    return radius * math.cos(angle)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def normal_pair(seed: int, sample: int) -> tuple[float, float]:
+    """Two independent standard normal draws for sample ``sample`` of stream ``seed``."""
+    return keyed_normal_pair(stream_key(seed), sample)

@@ -19,7 +19,8 @@ from headmotion.config import Config
 NOISE_STD = 0
 RESOLUTION = 1
 BIAS = 2
-N_PARAMS = 3
+INV_RESOLUTION = 3  # 0 when there is no quantisation
+N_PARAMS = 4
 
 
 @dataclass(frozen=True)
@@ -43,18 +44,17 @@ class SensorModel:
 
     def params(self) -> NDArray[np.float64]:
         """The packed parameter vector read by :func:`sensor_reading`."""
-        return np.array([self.noise_std, self.resolution, self.bias], dtype=float)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def quantise(value: float, step: float) -> float:
-    """Round ``value`` to the nearest multiple of ``step`` (no-op for ``step == 0``)."""
-    if step > 0.0:
-        return step * np.floor(value / step + 0.5)
-    return value
+        inverse = 1.0 / self.resolution if self.resolution > 0.0 else 0.0
+        return np.array([self.noise_std, self.resolution, self.bias, inverse], dtype=float)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def sensor_reading(p: NDArray[np.float64], true_value: float, standard_normal: float) -> float:
-    """What the sensor reports for ``true_value`` given one standard normal draw."""
-    return quantise(true_value + p[BIAS] + p[NOISE_STD] * standard_normal, p[RESOLUTION])
+    """What the sensor reports for ``true_value`` given one standard normal draw.
+
+    The reading is rounded to the nearest multiple of the resolution (none when it is 0).
+    """
+    value = true_value + p[BIAS] + p[NOISE_STD] * standard_normal
+    if p[RESOLUTION] > 0.0:
+        return p[RESOLUTION] * np.floor(value * p[INV_RESOLUTION] + 0.5)
+    return value

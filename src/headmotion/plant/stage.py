@@ -31,7 +31,7 @@ COULOMB_FWD = 1
 COULOMB_BWD = 2
 STATIC_FWD = 3
 STATIC_BWD = 4
-STRIBECK_V = 5
+INV_STRIBECK_V = 5  # 1 / Stribeck velocity: the sub-step multiplies, never divides
 U_LIMIT = 6
 X_MIN = 7
 X_MAX = 8
@@ -114,7 +114,7 @@ class StageModel:
         p[COULOMB_BWD] = self.coulomb_backward
         p[STATIC_FWD] = self.static_forward
         p[STATIC_BWD] = self.static_backward
-        p[STRIBECK_V] = self.stribeck_velocity
+        p[INV_STRIBECK_V] = 1.0 / self.stribeck_velocity
         p[U_LIMIT] = self.command_limit
         p[X_MIN] = self.travel_min
         p[X_MAX] = self.travel_max
@@ -138,7 +138,7 @@ class StageModel:
 @njit(cache=True, inline="always", error_model="numpy")
 def friction_voltage(p: NDArray[np.float64], v: float) -> float:
     """Sliding friction at velocity ``v != 0`` as the voltage that cancels it."""
-    ratio = v / p[STRIBECK_V]
+    ratio = v * p[INV_STRIBECK_V]
     # beyond ~6 Stribeck velocities exp(-r^2) < 1e-17: below the rounding of the Coulomb level
     stribeck = math.exp(-ratio * ratio) if ratio * ratio < 40.0 else 0.0
     if v > 0.0:

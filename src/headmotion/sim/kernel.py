@@ -26,7 +26,11 @@ from numpy.typing import NDArray
 from headmotion.control import cascade
 from headmotion.plant import contact, sensors, stage
 from headmotion.plant.head import PHASORS, head_advance, head_rotation, head_start
-from headmotion.plant.noise import normal_pair
+from headmotion.plant.noise import keyed_normal_pair, keyed_standard_normal, stream_key
+
+HEAD_RESYNC_STEPS = 1000
+"""Head-motion phasors are recomputed exactly this often (control steps); in between they
+rotate, drifting by about 1e-13 over that span."""
 
 # plant parameter layout
 CONTROL_PERIOD = 0
@@ -112,8 +116,10 @@ def run_scenario(
     contact_s = plant_s[CONTACT_STATE:N_PLANT_STATE]
     force_reference = control_p[cascade.FORCE_REFERENCE]
     one_sided = contact_p[contact.ONE_SIDED] != 0.0
-    noisy = force_sensor_p[sensors.NOISE_STD] != 0.0 or encoder_p[sensors.NOISE_STD] != 0.0
+    noisy_force = force_sensor_p[sensors.NOISE_STD] != 0.0
+    noisy_position = encoder_p[sensors.NOISE_STD] != 0.0
     noise_force = noise_position = 0.0
+    key = stream_key(seed)
     n_record = record.shape[0]
     # per-scenario scratch, allocated once, outside the control loop
     phasor = np.empty(PHASORS)
@@ -127,12 +133,16 @@ def run_scenario(
     force_sq = force_max = force_sum = 0.0
     true_sq = true_max = estimate_sq = estimate_max = 0.0
     lost_steps = 0
+    head = 0.0
     for k in range(n_steps):
         t = k * ts
-        head = head_start(head_p, head_samples, t, phasor)
+        if k % HEAD_RESYNC_STEPS == 0:  # otherwise the last sub-step's rotation is at t
+            head = head_start(head_p, head_samples, t, phasor)
         true_force = contact.contact_force(contact_p, contact_s, position - head)
-        if noisy:
-            noise_force, noise_position = normal_pair(seed, k)
+        if noisy_position:
+            noise_force, noise_position = keyed_normal_pair(key, k)
+        elif noisy_force:  # the same force draw, without the unused second one
+            noise_force = keyed_standard_normal(key, k)
         measured_force = sensors.sensor_reading(force_sensor_p, true_force, noise_force)
         measured_position = sensors.sensor_reading(encoder_p, position, noise_position)
         command = cascade.cascade_step(

@@ -122,10 +122,8 @@ def build_scenario(
     plant_s = np.zeros(kernel.N_PLANT_STATE)
     plant_s[kernel.STAGE_STATE : kernel.CONTACT_STATE] = stage_model.initial_state(position0)
     plant_s[kernel.CONTACT_STATE : kernel.N_PLANT_STATE] = membrane.initial_state(indentation0)
-    measured_position = float(sensors.quantise(position0, encoder.resolution))
-    measured_force = float(
-        sensors.quantise(true_force0 + force_sensor.bias, force_sensor.resolution)
-    )
+    measured_position = float(sensors.sensor_reading(encoder.params(), position0, 0.0))
+    measured_force = float(sensors.sensor_reading(force_sensor.params(), true_force0, 0.0))
     control_s = controller.initial_state(mode, measured_position, measured_force)
     return ScenarioArrays(
         control_p=controller.params(),
