@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import control as ct
 import numpy as np
@@ -148,9 +149,14 @@ class DisturbanceObserver:
         """The estimate for constant inputs: ``x - F / P_fn(0)``."""
         return position - force * self.nominal_denominator[-1] / self.nominal_numerator[-1]
 
+    @cached_property
+    def packed(self) -> NDArray[np.float64]:
+        """:meth:`params`, built once: the block is immutable, so :meth:`step` reuses it."""
+        return self.params()
+
     def step(self, state: NDArray[np.float64], position: float, force: float) -> float:
         """One sample: the estimate in mm; advances ``state`` in place."""
-        return float(dob_step(self.params(), state, position, force))
+        return float(dob_step(self.packed, state, position, force))
 
 
 @njit(cache=True, inline="always", error_model="numpy")

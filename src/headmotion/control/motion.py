@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import control as ct
 import numpy as np
@@ -129,9 +130,14 @@ class MotionController:
         state[FRICTION_STATE + friction.K_HAT] = self.switching_gain_initial
         return state
 
+    @cached_property
+    def packed(self) -> NDArray[np.float64]:
+        """:meth:`params`, built once: the block is immutable, so :meth:`step` reuses it."""
+        return self.params()
+
     def step(self, state: NDArray[np.float64], reference: float, position: float) -> float:
         """One sample: the stage command in V; advances ``state`` in place."""
-        return float(motion_step(self.params(), state, reference, position))
+        return float(motion_step(self.packed, state, reference, position))
 
     def pid_transfer_function(self) -> ct.TransferFunction:
         """The linear part C_m(s) = Kpm + Kim/s + Kdm s of eq. (3)."""

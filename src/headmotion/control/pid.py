@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import control as ct
 import numpy as np
@@ -169,9 +170,14 @@ class PIDF:
         state[PREV_ERROR] = error
         return state
 
+    @cached_property
+    def packed(self) -> NDArray[np.float64]:
+        """:meth:`params`, built once: the block is immutable, so :meth:`step` reuses it."""
+        return self.params()
+
     def step(self, state: NDArray[np.float64], error: float, feedforward: float = 0.0) -> float:
         """One sample: returns the output and advances ``state`` in place."""
-        return float(pid_step(self.params(), state, error, feedforward))
+        return float(pid_step(self.packed, state, error, feedforward))
 
     def transfer_function(self) -> ct.TransferFunction:
         """The continuous controller C(s)."""
