@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import math
 import os
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -49,6 +50,64 @@ def write_text(target: str | Path, text: str) -> None:
     """Write ``text`` to ``target`` atomically (UTF-8)."""
     with atomic_path(target) as temporary:
         temporary.write_text(text, encoding="utf-8")
+
+
+def read_time_series_csv(
+    path: str | Path, header: tuple[str, str], what: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Read a two-column CSV ``time, value`` with the given header.
+
+    ``what`` names the file in messages ("head motion file", "command file").
+
+    Raises
+    ------
+    UserError
+        Naming the line and value for a missing file, a wrong header, a value that is not a
+        finite number, time that is not strictly increasing, or fewer than two samples.
+    """
+    path = Path(path)
+    try:
+        handle = path.open(newline="", encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"{what} {path}: cannot read it ({exc.strerror})") from None
+    times: list[float] = []
+    values: list[float] = []
+    with handle:
+        reader = csv.reader(handle)
+        found = next(reader, None)
+        if found is None or tuple(h.strip() for h in found) != header:
+            raise UserError(
+                f"{what} {path} line 1: header is {found!r}, expected '{','.join(header)}'"
+            )
+        for row in reader:
+            line = reader.line_num
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            if len(row) != 2:
+                raise UserError(f"{what} {path} line {line}: expected 2 columns, got {len(row)}")
+            parsed = []
+            for name, cell in zip(header, row, strict=True):
+                try:
+                    value = float(cell)
+                except ValueError:
+                    raise UserError(
+                        f"{what} {path} line {line}: {name} = {cell.strip()!r} is not a number"
+                    ) from None
+                if not math.isfinite(value):
+                    raise UserError(
+                        f"{what} {path} line {line}: {name} = {cell.strip()} is not finite"
+                    )
+                parsed.append(value)
+            if times and parsed[0] <= times[-1]:
+                raise UserError(
+                    f"{what} {path} line {line}: {header[0]} = {parsed[0]:g} does not increase "
+                    f"(previous {times[-1]:g}); time must be strictly increasing"
+                )
+            times.append(parsed[0])
+            values.append(parsed[1])
+    if len(times) < 2:
+        raise UserError(f"{what} {path}: needs at least 2 samples, found {len(times)}")
+    return np.array(times), np.array(values)
 
 
 def check_timeseries_path(path: str | Path) -> Path:

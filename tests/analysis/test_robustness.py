@@ -8,7 +8,7 @@ import pytest
 
 from headmotion.analysis.robustness import robustness_map, with_membrane
 from headmotion.config import with_overrides
-from tests.analysis.test_design import independent_blocks, loop_opened_at_reference
+from tests.reference import independent_blocks, loop_opened_at_reference
 
 
 @pytest.fixture(scope="module")

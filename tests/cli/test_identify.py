@@ -11,30 +11,13 @@ import control as ct
 import numpy as np
 import pytest
 
-from headmotion.cli import main
 from headmotion.config import load_config
 from headmotion.experiments.excitation import chirp
 from headmotion.io import write_timeseries
 from headmotion.sim.kernel import RECORD_COLUMNS
+from tests.cli.test_paper import assert_user_error, run
 
 P_FN = {"numerator": [24.27, 35.87], "denominator": [1.0, 7.683, 19.0]}
-
-
-def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as info:
-        main(argv)
-    captured = capsys.readouterr()
-    return int(info.value.code or 0), captured.out, captured.err
-
-
-def assert_user_error(argv: list[str], capsys: pytest.CaptureFixture[str], fragment: str) -> None:
-    code, _, err = run(argv, capsys)
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("headmotion: error: ")
-    assert fragment in lines[0], lines[0]
-    assert "Traceback" not in err
 
 
 def assert_within(value: float, stderr: float, true: float) -> None:

@@ -2,9 +2,9 @@
 
 The issue asks for 2%; the simulation agrees to about 2e-5, so the tests hold it to 0.1%.
 
-The reference is built here with python-control directly from the config numbers (``control.lqr``
-for the motion gains, ``control.interconnect`` for the loop with the DOB's internal positive
-feedback), independently of ``headmotion.analysis``.
+The reference is built with python-control directly from the config numbers
+(:mod:`tests.reference`: ``control.lqr`` for the motion gains; ``control.interconnect`` here for
+the loop with the DOB's internal positive feedback), independently of ``headmotion.analysis``.
 """
 
 from __future__ import annotations
@@ -14,49 +14,26 @@ import numpy as np
 import pytest
 
 from headmotion.config import Config
+from tests.reference import independent_blocks
 
 
 def reference_loop(config: Config, with_dob: bool) -> ct.StateSpace:
     """Closed loop from the head motion d to [F, d_hat - d]."""
-    stage = config.stage
-    a, b = stage.pole_rad_s, stage.gain_mm_per_v_s2
-    K, _, _ = ct.lqr(
-        np.array([[0, 1, 0], [0, 0, 1], [0, 0, -a]]),
-        np.array([[0], [0], [b]]),
-        np.diag(config.motion_controller.lqr_state_weights),
-        config.motion_controller.lqr_input_weight,
-    )
-    ki, kp, kd = np.asarray(K).ravel()
-    s = ct.tf("s")
-    inner = ct.ss(
-        ct.feedback((kp + ki / s + kd * s) * ct.tf([b], [1, a, 0]), 1), inputs="x_ref", outputs="x"
-    )
-    f = config.force_controller
-    force_controller = ct.ss(
-        f.kp_mm_per_n + f.ki_mm_per_n_s / s + f.kd_mm_s_per_n * s / (f.derivative_filter_s * s + 1),
-        inputs="e_f",
-        outputs="u_f",
-    )
-    num, den = config.membrane.nominal_numerator, config.membrane.nominal_denominator
-    membrane = ct.ss(ct.tf(num, den), inputs="delta", outputs="F")
-    wn = 2 * np.pi * config.dob.natural_frequency_hz
-    q = ct.tf([1], [1 / wn**2, 1 / (config.dob.quality_factor * wn), 1])
-    q_position = ct.ss(q, inputs="x", outputs="q_x")
-    q_force = ct.ss(q * ct.tf(den, num), inputs="F", outputs="q_f")
+    blocks = independent_blocks(config)
     gain = 1.0 if with_dob else 0.0
-    blocks = [
-        inner,
-        force_controller,
-        membrane,
-        q_position,
-        q_force,
+    parts = [
+        ct.ss(ct.feedback(blocks["open_inner"], 1), inputs="x_ref", outputs="x"),
+        ct.ss(blocks["C_f"], inputs="e_f", outputs="u_f"),
+        ct.ss(blocks["P_f"], inputs="delta", outputs="F"),
+        ct.ss(blocks["Q"], inputs="x", outputs="q_x"),
+        ct.ss(blocks["Q"] / blocks["P_fn"], inputs="F", outputs="q_f"),
         ct.summing_junction(["x", "-d"], "delta"),
         ct.summing_junction(["-F"], "e_f"),
         ct.summing_junction(["q_x", "-q_f"], "d_hat"),
         ct.ss([], [], [], [[1.0, gain]], inputs=["u_f", "d_hat"], outputs="x_ref"),
         ct.summing_junction(["d_hat", "-d"], "estimate_error"),
     ]
-    return ct.interconnect(blocks, inputs="d", outputs=["F", "estimate_error"])
+    return ct.interconnect(parts, inputs="d", outputs=["F", "estimate_error"])
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,6 @@ format.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -42,7 +41,7 @@ from numpy.typing import NDArray
 
 from headmotion.config import Config
 from headmotion.errors import UserError
-from headmotion.io import write_text
+from headmotion.io import read_time_series_csv, write_text
 from headmotion.plant import sensors, stage
 from headmotion.plant.head import CSV_HEADER as HEAD_MOTION_HEADER
 from headmotion.plant.noise import keyed_normal_pair, stream_key
@@ -502,53 +501,7 @@ def read_command_csv(path: str | Path) -> tuple[Array, Array]:
         Naming the line and value for a missing file, a wrong header, a value that is not a
         finite number, or time that is not strictly increasing.
     """
-    path = Path(path)
-    try:
-        handle = path.open(newline="", encoding="utf-8")
-    except OSError as exc:
-        raise UserError(f"command file {path}: cannot read it ({exc.strerror})") from None
-    times: list[float] = []
-    values: list[float] = []
-    with handle:
-        reader = csv.reader(handle)
-        header = next(reader, None)
-        if header is None or tuple(h.strip() for h in header) != COMMAND_HEADER:
-            raise UserError(
-                f"command file {path} line 1: header is {header!r}, expected "
-                f"'{','.join(COMMAND_HEADER)}'"
-            )
-        for row in reader:
-            line = reader.line_num
-            if not row or all(not cell.strip() for cell in row):
-                continue
-            if len(row) != 2:
-                raise UserError(
-                    f"command file {path} line {line}: expected 2 columns, got {len(row)}"
-                )
-            parsed = []
-            for name, cell in zip(COMMAND_HEADER, row, strict=True):
-                try:
-                    value = float(cell)
-                except ValueError:
-                    raise UserError(
-                        f"command file {path} line {line}: {name} = {cell.strip()!r} is not a "
-                        "number"
-                    ) from None
-                if not math.isfinite(value):
-                    raise UserError(
-                        f"command file {path} line {line}: {name} = {cell.strip()} is not finite"
-                    )
-                parsed.append(value)
-            if times and parsed[0] <= times[-1]:
-                raise UserError(
-                    f"command file {path} line {line}: time_s = {parsed[0]:g} does not increase "
-                    f"(previous {times[-1]:g}); time must be strictly increasing"
-                )
-            times.append(parsed[0])
-            values.append(parsed[1])
-    if len(times) < 2:
-        raise UserError(f"command file {path}: needs at least 2 samples, found {len(times)}")
-    return np.array(times), np.array(values)
+    return read_time_series_csv(path, COMMAND_HEADER, "command file")
 
 
 @njit(cache=True)

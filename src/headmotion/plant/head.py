@@ -12,7 +12,6 @@ scenarios with different head motions can share one compiled kernel and one batc
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from headmotion.errors import UserError
+from headmotion.io import read_time_series_csv
 
 SINES = 0
 SAMPLES = 1
@@ -155,54 +155,8 @@ def read_head_motion_csv(path: str | Path) -> RecordedMotion:
         Naming the line and value when the file is missing, the header is wrong, a value is not
         a finite number, or time is not strictly increasing.
     """
-    path = Path(path)
-    try:
-        handle = path.open(newline="", encoding="utf-8")
-    except OSError as exc:
-        raise UserError(f"head motion file {path}: cannot read it ({exc.strerror})") from None
-    times: list[float] = []
-    values: list[float] = []
-    with handle:
-        reader = csv.reader(handle)
-        header = next(reader, None)
-        if header is None or tuple(h.strip() for h in header) != CSV_HEADER:
-            raise UserError(
-                f"head motion file {path} line 1: header is {header!r}, expected "
-                f"'{','.join(CSV_HEADER)}'"
-            )
-        for row in reader:
-            line = reader.line_num
-            if not row or all(not cell.strip() for cell in row):
-                continue
-            if len(row) != 2:
-                raise UserError(
-                    f"head motion file {path} line {line}: expected 2 columns, got {len(row)}"
-                )
-            parsed = []
-            for name, cell in zip(CSV_HEADER, row, strict=True):
-                try:
-                    value = float(cell)
-                except ValueError:
-                    raise UserError(
-                        f"head motion file {path} line {line}: {name} = {cell.strip()!r} is not "
-                        "a number"
-                    ) from None
-                if not math.isfinite(value):
-                    raise UserError(
-                        f"head motion file {path} line {line}: {name} = {cell.strip()} is not "
-                        "finite"
-                    )
-                parsed.append(value)
-            if times and parsed[0] <= times[-1]:
-                raise UserError(
-                    f"head motion file {path} line {line}: time_s = {parsed[0]:g} does not "
-                    f"increase (previous {times[-1]:g}); time must be strictly increasing"
-                )
-            times.append(parsed[0])
-            values.append(parsed[1])
-    if len(times) < 2:
-        raise UserError(f"head motion file {path}: needs at least 2 samples, found {len(times)}")
-    return RecordedMotion(np.array(times), np.array(values), str(path))
+    times, values = read_time_series_csv(path, CSV_HEADER, "head motion file")
+    return RecordedMotion(times, values, str(path))
 
 
 def parse_head_motion(spec: str) -> HeadMotion:
