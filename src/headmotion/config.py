@@ -491,8 +491,6 @@ class Config(Section):
                 f"Nyquist frequency {nyquist:g} Hz of simulation.control_period_s = "
                 f"{self.simulation.control_period_s}"
             )
-        if self.stage.pole_rad_s * self.simulation.control_period_s > 5.0 * nyquist:
-            raise ValueError("stage.pole_rad_s is too fast for the control period")
         return self
 
     @property
