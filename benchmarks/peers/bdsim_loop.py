@@ -85,33 +85,19 @@ class PlantBlock(SampledBlock):  # type: ignore[misc,valid-type]
         return np.array(self.plant.advance(self.sample_time(t), x.tolist(), float(u[0])))
 
 
-class ForceControllerBlock(SampledBlock):  # type: ignore[misc,valid-type]
-    """The PIDF: inputs e_f and the feedforward d_hat, output x_ref."""
+class ControllerBlock(SampledBlock):  # type: ignore[misc,valid-type]
+    """A two-input sampled controller: the PIDF (e_f, d_hat -> x_ref) or the composite motion
+    controller (x_ref, x_meas -> u). ``controller.step(state, a, b)`` returns (output, state)."""
 
     nin = 2
     nout = 1
 
     def __init__(
-        self, clock: Any, controller: ForceController, x0: tuple[float, ...], **blockargs: Any
-    ) -> None:
-        super().__init__(clock=clock, x0=x0, nin=2, nout=1, feedthrough=True, **blockargs)
-        self.controller = controller
-
-    def output(self, t: float, u: list[Any], x: NDArray[np.float64]) -> list[Any]:
-        return [self.controller.step(x.tolist(), float(u[0]), float(u[1]))[0]]
-
-    def next(self, t: float, u: list[Any], x: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.array(self.controller.step(x.tolist(), float(u[0]), float(u[1]))[1])
-
-
-class MotionControllerBlock(SampledBlock):  # type: ignore[misc,valid-type]
-    """The composite motion controller: inputs x_ref and x_meas, output the command u."""
-
-    nin = 2
-    nout = 1
-
-    def __init__(
-        self, clock: Any, controller: MotionController, x0: tuple[float, ...], **blockargs: Any
+        self,
+        clock: Any,
+        controller: ForceController | MotionController,
+        x0: tuple[float, ...],
+        **blockargs: Any,
     ) -> None:
         super().__init__(clock=clock, x0=x0, nin=2, nout=1, feedthrough=True, **blockargs)
         self.controller = controller
@@ -219,10 +205,10 @@ class BdsimLoop:
         observer = bd.SUM("+-", name="observer")
         force_reference = bd.CONSTANT(spec.desired_force_n, name="force_reference")
         force_error = bd.SUM("+-", name="force_error")
-        force_controller = ForceControllerBlock(
+        force_controller = ControllerBlock(
             clock, spec.force_controller, spec.force_state0, bd=bd, name="force_controller"
         )
-        motion_controller = MotionControllerBlock(
+        motion_controller = ControllerBlock(
             clock, spec.motion_controller, spec.motion_state0, bd=bd, name="motion_controller"
         )
 
