@@ -73,6 +73,11 @@ def frequency_grid(config: Config) -> NDArray[np.float64]:
     )
 
 
+def gm_bandwidth_hz(models: LoopModels) -> float:
+    """The -3 dB bandwidth of G_m, Hz: the f_gmc of Remark 2."""
+    return float(ct.bandwidth(models.inner_closed_loop) / (2.0 * math.pi))
+
+
 def tracking_band_hz(models: LoopModels, tolerance: float, grid: NDArray[np.float64]) -> float:
     """The highest frequency below which |1 - G_m(j w)| stays within ``tolerance``."""
     error = np.abs(1.0 - models.responses(grid)["G_m"])
@@ -157,7 +162,7 @@ def remarks(q_filter: QFilter, disturbance_bandwidth_hz: float, f_gmc_hz: float)
 def inner_loop(config: Config, models: LoopModels) -> dict[str, Any]:
     """Crossover, margins and bandwidths of the inner position loop."""
     margins = Margins.of(models.inner_open_loop)
-    bandwidth = float(ct.bandwidth(models.inner_closed_loop) / (2.0 * math.pi))
+    bandwidth = gm_bandwidth_hz(models)
     return {
         **margins.as_dict(),
         "bandwidth_hz": bandwidth,
@@ -219,7 +224,7 @@ def propose_q_filter(config: Config, disturbance_bandwidth_hz: float) -> dict[st
     and the proposal.
     """
     models = LoopModels.from_config(config)
-    f_gmc = float(ct.bandwidth(models.inner_closed_loop) / (2.0 * math.pi))
+    f_gmc = gm_bandwidth_hz(models)
     target = config.design.estimation_error_target
     natural = np.logspace(
         math.log10(disturbance_bandwidth_hz), math.log10(f_gmc), config.design.frequency_points // 3

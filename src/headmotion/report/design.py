@@ -170,7 +170,8 @@ def robustness_figure(robustness: dict[str, Any], cross_check: list[dict[str, An
         yscale="log",
         xlabel="membrane damping scale",
         ylabel="stiffness ratio k",
-        title="force+dob stability (black line: boundary; o: simulator agrees)",
+        title="force+dob stability (line: boundary; o / ●: simulator agrees, stable / "
+        "unstable; x: disagrees)",
     )
     ax = axes[1]
     worst = np.array(robustness["rms_n_worst_case_over_cases"], dtype=float)

@@ -11,8 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import control as ct
-
+from headmotion.analysis.design import Margins, gm_bandwidth_hz
 from headmotion.analysis.loops import LoopModels
 from headmotion.config import Config
 from headmotion.control.cascade import Mode
@@ -33,12 +32,6 @@ def _fmt(value: float | None, unit: str) -> str:
 
 def _ratio(cell: Cell) -> str:
     return "-" if cell.ratio is None else f"{cell.ratio:.2f}"
-
-
-def _crossover_hz(system: ct.TransferFunction) -> tuple[float, float, float]:
-    gm, pm, _, _, wc, _ = ct.stability_margins(system)
-    gain_margin_db = 20.0 * math.log10(gm) if math.isfinite(gm) and gm > 0 else math.inf
-    return wc / (2.0 * math.pi), pm, gain_margin_db
 
 
 class _Context:
@@ -189,19 +182,23 @@ def _explain(ctx: _Context, cell: Cell) -> str:
     return _explain_with_dob(ctx, cell)
 
 
+def _db(gain_margin: float | None) -> str:
+    return "∞" if gain_margin is None else f"{gain_margin:.1f} dB"
+
+
 def _loop_section(ctx: _Context) -> list[str]:
     loops = ctx.loops
-    inner_wc, inner_pm, inner_gm = _crossover_hz(loops.inner_open_loop)
-    outer_wc, outer_pm, outer_gm = _crossover_hz(loops.outer_open_loop)
-    bandwidth = ct.bandwidth(loops.inner_closed_loop) / (2.0 * math.pi)
+    inner = Margins.of(loops.inner_open_loop)
+    outer = Margins.of(loops.outer_open_loop)
     lines = [
         "## Loop analysis (linear, from the same config)",
         "",
-        f"- Inner loop C_m P_m: crossover {inner_wc:.1f} Hz, phase margin {inner_pm:.1f}°, "
-        f"gain margin {'∞' if math.isinf(inner_gm) else f'{inner_gm:.1f} dB'}; "
-        f"G_m -3 dB bandwidth {bandwidth:.1f} Hz.",
-        f"- Outer loop C_f G_m P_f (force only): crossover {outer_wc:.2f} Hz, phase margin "
-        f"{outer_pm:.1f}°, gain margin {'∞' if math.isinf(outer_gm) else f'{outer_gm:.1f} dB'}.",
+        f"- Inner loop C_m P_m: crossover {inner.crossover_hz or math.nan:.1f} Hz, phase margin "
+        f"{inner.phase_margin_deg or math.nan:.1f}°, gain margin {_db(inner.gain_margin_db)}; "
+        f"G_m -3 dB bandwidth {gm_bandwidth_hz(loops):.1f} Hz.",
+        f"- Outer loop C_f G_m P_f (force only): crossover {outer.crossover_hz or math.nan:.2f} "
+        f"Hz, phase margin {outer.phase_margin_deg or math.nan:.1f}°, gain margin "
+        f"{_db(outer.gain_margin_db)}.",
         f"- Q-filter: f_n = {ctx.q.natural_frequency_hz:g} Hz, q = {ctx.q.quality_factor:g}, "
         f"-3 dB cutoff f_c = {ctx.q.cutoff_hz():.3f} Hz.",
         "",
