@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import NDArray
 
+from headmotion.compiled import compiled_loop
 from headmotion.control import cascade
 from headmotion.plant import contact, sensors, stage
 from headmotion.plant.head import PHASORS, head_advance, head_rotation, head_start
@@ -84,7 +85,7 @@ RECORD_COLUMNS = (
 )
 
 
-@njit(cache=True, error_model="numpy")
+@compiled_loop
 def run_scenario(
     control_p: NDArray[np.float64],
     control_s: NDArray[np.float64],
