@@ -61,5 +61,7 @@ warnings.filterwarnings(
 
 def compiled_loop(func: F) -> F:
     """Compile a per-sample loop (cached, numpy error model, the clean-up pipeline)."""
-    compiled: F = njit(cache=True, error_model="numpy", parallel=IR_CLEANUP_ONLY)(func)
+    # numba's stubs type `parallel` as a bool; the options dict is its documented other form
+    options: dict[str, Any] = {"parallel": IR_CLEANUP_ONLY}
+    compiled: F = njit(cache=True, error_model="numpy", **options)(func)
     return compiled
