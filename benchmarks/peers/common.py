@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from headmotion.config import Config
 from headmotion.control import cascade, friction, motion, pid
 from headmotion.control.dob import DisturbanceObserver
+from headmotion.layout import span
 from headmotion.plant import head as head_program
 from headmotion.plant.contact import MembraneModel
 from headmotion.plant.noise import normal_pair
@@ -520,8 +521,8 @@ class LoopSpec:
         p, s = arrays.control_p, arrays.control_s
         head = SineHead.from_program(arrays.head_p)
         position0 = float(arrays.plant_s[kernel.STAGE_STATE])
-        force_state0 = s[cascade.FORCE_STATE : cascade.DOB_STATE]
-        desired_force = float(p[cascade.FORCE_REFERENCE])
+        force_state0 = s[span(cascade.CascadeState, "force")]
+        desired_force = float(p[cascade.PARAMS.desired_force])
         return cls(
             control_period_s=config.simulation.control_period_s,
             substeps=config.simulation.plant_substeps,
@@ -531,17 +532,19 @@ class LoopSpec:
             observer=ObserverSpec.from_observer(DisturbanceObserver.from_config(config)),
             force_sensor=Sensor.from_model(SensorModel.force_sensor(config)),
             encoder=Sensor.from_model(SensorModel.encoder(config)),
-            force_controller=ForceController.from_params(p[cascade.FORCE : cascade.DOB]),
-            motion_controller=MotionController.from_params(p[cascade.MOTION : cascade.FORCE]),
+            force_controller=ForceController.from_params(p[span(cascade.CascadeParams, "force")]),
+            motion_controller=MotionController.from_params(
+                p[span(cascade.CascadeParams, "motion")]
+            ),
             head=head,
             seed=arrays.seed,
             position0_mm=position0,
             indentation0_mm=position0 - head.position(0.0),
             # the scenario starts the controller from these readings (see Cascade.initial_state)
-            measured_position0_mm=float(s[cascade.HOLD_POSITION]),
+            measured_position0_mm=float(s[cascade.STATE.hold_position]),
             measured_force0_n=desired_force - float(force_state0[pid.PREV_ERROR]),
             force_state0=tuple(float(v) for v in force_state0),
-            motion_state0=tuple(float(v) for v in s[cascade.MOTION_STATE : cascade.FORCE_STATE]),
+            motion_state0=tuple(float(v) for v in s[span(cascade.CascadeState, "motion")]),
         )
 
 

@@ -1,9 +1,10 @@
 """How headmotion compiles its per-sample loops: :func:`compiled_loop`.
 
-Every loop that runs blocks sample by sample (the simulation kernel, the procedure kernel, the
-runtime's controller sample) is compiled with numba's *parallel* pipeline with every parallel
-transformation switched off. It adds no threads and changes no arithmetic: results are
-bit-identical to the plain ``@njit`` build. What it adds is the pipeline's IR clean-up.
+Every function that runs blocks sample by sample and is compiled on its own (the simulation
+kernel, the procedure kernel, the procedure's state machine) goes through numba's nopython
+pipeline plus one pass: copy propagation and dead-variable removal over the whole function
+(``numba.core.ir_utils.simplify``), right after typing. It changes no arithmetic: results are
+bit-identical to the plain ``@njit`` build.
 
 Why it matters (measured in issue 7): numba inlines an ``inline="always"`` block by binding
 each of its array arguments to a new variable (``cascade_step_p = control_p``), and it lowers
@@ -13,55 +14,59 @@ block, but the blocks' branches (stick-slip, contact switching, the limits) leav
 cross blocks inside the control loop: 25 such bindings in the simulation kernel, each an
 atomic read-modify-write in the per-sample path. ``perf`` put 18 % of all samples of a single-
 scenario run (Python start-up included) on the two atomic instructions of numba's JIT-compiled
-NRT helpers. The
-parallel pipeline's ``ParforPass`` runs copy propagation and dead-variable removal over the
-whole function before lowering, which deletes those bindings (0 remain). One scenario then runs
-3.5x faster when called directly, bit for bit the same. (Inside ``run_batch``, before this
-change, a scenario ran 1.7x faster than when called directly; the batch's gufunc is built by
-the parallel pipeline with ``noalias`` arguments and LLVM inlines the scenario into it. That
-path was not dissected further: both now run at the same per-thread speed.)
+NRT helpers. Copy propagation deletes those bindings (0 remain), and one scenario then runs
+3.4x faster, bit for bit the same.
 
-Alternatives considered: hoisting every parameter into locals (a rewrite of every block and
-a second copy of their layouts), ``_nrt=False`` (a private numba option that forbids the
-scratch arrays), and a custom numba pass pipeline (internal API). Aliasing, the first
-suspect, was ruled out: compiling with numba's ``noalias`` flag forced on changed nothing.
+numba's parallel pipeline runs the same clean-up (in ``ParforPass``), which is why one
+scenario inside ``run_batch`` (a ``prange`` body) already ran 1.7x faster than the same
+scenario called directly; compiling with ``parallel=`` and every transformation off does it
+too, but pays for the parfor passes: the procedure kernel then took 34 s to compile instead of
+21 s. Aliasing, the first suspect, was ruled out: compiling with numba's ``noalias`` flag
+forced on changed nothing. Hoisting every parameter into locals would have meant rewriting
+every block, and ``_nrt=False`` forbids the kernels' scratch arrays.
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from numba import njit
-from numba.core.errors import NumbaPerformanceWarning
+from numba.core import ir_utils
+from numba.core.compiler import CompilerBase, DefaultPassBuilder
+from numba.core.compiler_machinery import FunctionPass, register_pass
+from numba.core.typed_passes import NopythonRewrites
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-IR_CLEANUP_ONLY = {
-    "comprehension": False,
-    "reduction": False,
-    "inplace_binop": False,
-    "setitem": False,
-    "numpy": False,
-    "stencil": False,
-    "fusion": False,
-    "prange": False,
-}
-"""numba's ``parallel`` options with every transformation off: only the IR clean-up runs."""
 
-# With no transformation to make, numba warns that parallel=True did nothing; here that is
-# the point, so exactly that warning is silenced, and only for it.
-warnings.filterwarnings(
-    "ignore",
-    message=r"(?s).*keyword argument 'parallel=True' was specified but no transformation",
-    category=NumbaPerformanceWarning,
-)
+@register_pass(mutates_CFG=True, analysis_only=False)
+class CopyPropagation(FunctionPass):
+    """Copy propagation and dead-variable removal over the whole typed function."""
+
+    _name = "headmotion_copy_propagation"
+
+    def __init__(self) -> None:
+        FunctionPass.__init__(self)
+
+    def run_pass(self, state: Any) -> bool:
+        """Run numba's own ``simplify`` (the clean-up its parfor passes use)."""
+        ir_utils.simplify(state.func_ir, state.typemap, state.calltypes, state.metadata)
+        return True
+
+
+class CleanupCompiler(CompilerBase):
+    """numba's nopython pipeline with :class:`CopyPropagation` after the typed rewrites."""
+
+    def define_pipelines(self) -> list[Any]:
+        """The one pipeline."""
+        pipeline = DefaultPassBuilder.define_nopython_pipeline(self.state)
+        pipeline.add_pass_after(CopyPropagation, NopythonRewrites)
+        pipeline.finalize()
+        return [pipeline]
 
 
 def compiled_loop(func: F) -> F:
-    """Compile a per-sample loop (cached, numpy error model, the clean-up pipeline)."""
-    # numba's stubs type `parallel` as a bool; the options dict is its documented other form
-    options: dict[str, Any] = {"parallel": IR_CLEANUP_ONLY}
-    compiled: F = njit(cache=True, error_model="numpy", **options)(func)
-    return compiled
+    """Compile a per-sample loop or block on its own (cached, numpy error model, clean-up)."""
+    compiled = njit(cache=True, error_model="numpy", pipeline_class=CleanupCompiler)(func)
+    return cast(F, compiled)

@@ -462,6 +462,346 @@ class DesignConfig(Section):
         return self
 
 
+class ProcedureConfig(Section):
+    """The five-step working process of Fig. 2: (a) initialization to (e) release."""
+
+    initial_gap_mm: float = param(
+        1.5,
+        "mm",
+        "assumption A12",
+        "tube-to-membrane gap where the support arm leaves the tube",
+        gt=0,
+    )
+    standoff_settle_s: float = param(
+        0.2, "s", "assumption A12", "hold at the standoff before the self-test", ge=0.0
+    )
+    self_test_s: float = param(
+        0.2, "s", "assumption A12", "force-zero and noise measurement window of the self-test", gt=0
+    )
+    force_zero_max_n: float = param(
+        0.02, "N", "assumption A12", "largest force zero (tare) the self-test accepts", gt=0.0
+    )
+    noise_max_n: float = param(
+        0.005, "N", "assumption A12", "largest force noise (std) the self-test accepts", gt=0.0
+    )
+    encoder_test_mm: float = param(
+        0.05, "mm", "assumption A12", "self-test move away from the patient and back", gt=0.0
+    )
+    encoder_test_tolerance_mm: float = param(
+        0.01, "mm", "assumption A12", "how close the encoder must come to each test position", gt=0
+    )
+    encoder_test_timeout_s: float = param(
+        1.0, "s", "assumption A12", "time allowed for the encoder self-test", gt=0.0
+    )
+    approach_speed_mm_s: float = param(
+        1.0, "mm/s", "assumption A12", "bounded speed of the touch-detection approach", gt=0.0
+    )
+    touch_threshold_n: float = param(
+        0.02, "N", "assumption A12", "measured force that detects the touch", gt=0.0
+    )
+    touch_timeout_s: float = param(
+        6.0, "s", "assumption A12", "time allowed from the start of the approach to the touch", gt=0
+    )
+    settle_band_n: float = param(
+        0.015,
+        "N",
+        "assumption A12",
+        "|F - F_ref| band that must hold for the dwell before myringotomy and insertion",
+        gt=0.0,
+    )
+    settle_dwell_s: float = param(
+        0.5, "s", "assumption A12", "time the force error must stay inside the band", gt=0.0
+    )
+    settle_timeout_s: float = param(
+        5.0, "s", "assumption A12", "time allowed for one dwell to complete", gt=0.0
+    )
+    myringotomy_dwell_s: float = param(
+        0.1, "s", "assumption A13", "time the cutter stays out to complete the incision", ge=0
+    )
+    insertion_depth_mm: float = param(
+        0.1, "mm", "assumption A12", "advance of the holder relative to the membrane", gt=0.0
+    )
+    insertion_speed_mm_s: float = param(
+        0.2, "mm/s", "assumption A12", "bounded speed of the insertion advance", gt=0.0
+    )
+    insertion_hold_s: float = param(
+        0.2, "s", "assumption A12", "hold at full depth before release", ge=0.0
+    )
+    withdraw_speed_mm_s: float = param(
+        2.0, "mm/s", "assumption A12", "bounded speed of the withdrawal to the standoff", gt=0.0
+    )
+    position_tolerance_mm: float = param(
+        0.005, "mm", "assumption A12", "how close the stage must come to a standoff target", gt=0
+    )
+    resume_dwell_s: float = param(
+        0.3, "s", "assumption A14", "force error inside the band that resumes a paused step", gt=0
+    )
+    pause_timeout_s: float = param(
+        2.0, "s", "assumption A14", "longest pause before the procedure aborts", gt=0.0
+    )
+    max_pauses: int = param(3, "-", "assumption A14", "pauses allowed before aborting", ge=0)
+    relative_motion_max_mm: float = param(
+        0.05,
+        "mm",
+        "paper §2 (ref. [13]), assumption A14",
+        "success: largest tube/membrane relative motion during (c)-(d)",
+        gt=0.0,
+    )
+    contact_force_min_n: float = param(
+        0.005, "N", "paper §2 (ref. [13]), assumption A14", "success: least force in (c)-(d)", ge=0
+    )
+    contact_force_max_n: float = param(
+        0.28, "N", "paper §2 (ref. [13]), assumption A14", "success: largest force in (c)-(d)", gt=0
+    )
+    timeout_s: float = param(
+        30.0, "s", "assumption A12", "longest simulated procedure, start to end", gt=0.0
+    )
+    head_motion: str = param(
+        "sine:0.05:0.5",
+        "-",
+        "paper Tables 1-2 (the gentlest case), assumption A12",
+        "head motion of `headmotion procedure` when --head-motion is not given",
+    )
+
+
+class CutterConfig(Section):
+    """The cutter-retraction (CR) mechanism: a timed actuator moving the cutter in the tube.
+
+    Positions are of the cutter tip relative to the tube tip, positive toward the patient.
+    """
+
+    home_mm: float = param(
+        -3.0, "mm", "assumption A13", "fully inside the holder (the tube is released)"
+    )
+    in_tube_mm: float = param(-0.3, "mm", "assumption A13", "just inside the tube (holds the tube)")
+    out_mm: float = param(1.0, "mm", "assumption A13", "out of the tube: the incision depth", gt=0)
+    speed_mm_s: float = param(5.0, "mm/s", "assumption A13", "speed of the CR mechanism", gt=0.0)
+    tolerance_mm: float = param(
+        0.02, "mm", "assumption A13", "how close the cutter must come to its target", gt=0.0
+    )
+    move_timeout_s: float = param(
+        1.5, "s", "assumption A13", "time allowed for one cutter move", gt=0.0
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> CutterConfig:
+        if not self.home_mm < self.in_tube_mm < 0.0 < self.out_mm:
+            raise ValueError(
+                f"cutter: need home_mm < in_tube_mm < 0 < out_mm, got {self.home_mm}, "
+                f"{self.in_tube_mm}, {self.out_mm}"
+            )
+        return self
+
+
+class SupervisorConfig(Section):
+    """The safety supervisor between the controller and the stage, run at every sample."""
+
+    force_limit_n: float = param(
+        0.5, "N", "assumption A15", "safety limit of the true contact force", gt=0.0
+    )
+    force_trip_n: float = param(
+        0.32, "N", "assumption A15", "measured force that trips RETRACT", gt=0.0
+    )
+    sensor_range_n: float = param(
+        2.0, "N", "assumption A6", "force-sensor range: readings beyond +-range are invalid", gt=0
+    )
+    innovation_sigmas: float = param(
+        8.0,
+        "-",
+        "assumption A16",
+        "force innovation threshold in units of its noise (from the self-test)",
+        gt=0.0,
+    )
+    innovation_floor_n: float = param(
+        0.008, "N", "assumption A16", "least force innovation threshold", gt=0.0
+    )
+    stuck_samples: int = param(
+        25, "samples", "assumption A16", "identical force readings that mean a stuck sensor", ge=2
+    )
+    max_missing_samples: int = param(
+        3,
+        "samples",
+        "assumption A16",
+        "consecutive rejected readings after which the quantity is unknown",
+        ge=1,
+    )
+    encoder_jump_mm: float = param(
+        0.06,
+        "mm",
+        "assumption A16",
+        "position change per sample beyond the stage's reach (40 mm/s at 1 kHz is 0.04 mm)",
+        gt=0.0,
+    )
+    overrun_factor: float = param(
+        1.5, "-", "assumption A17", "a sample period beyond this many Ts is an overrun", gt=1.0
+    )
+    max_gap_s: float = param(
+        0.02, "s", "assumption A17", "a single gap between samples that trips", gt=0.0
+    )
+    max_overruns: int = param(
+        3, "-", "assumption A17", "overruns within the window that trip", ge=1
+    )
+    overrun_window_s: float = param(
+        1.0, "s", "assumption A17", "window over which overruns are counted", gt=0.0
+    )
+    saturation_samples: int = param(
+        200, "samples", "assumption A17", "samples at the command limit that trip", ge=1
+    )
+    stall_voltage_v: float = param(
+        1.5,
+        "V",
+        "assumption A17",
+        "command beyond breakaway (A3) that must move a healthy stage",
+        gt=0.0,
+    )
+    stall_samples: int = param(
+        50, "samples", "assumption A17", "samples beyond the stall voltage with no motion", ge=2
+    )
+    stall_motion_mm: float = param(
+        0.0005, "mm", "assumption A17", "motion over the stall window that counts as moving", gt=0
+    )
+    contact_min_n: float = param(
+        0.005, "N", "assumption A14", "measured force below which contact is lost", ge=0.0
+    )
+    contact_lost_samples: int = param(
+        20, "samples", "assumption A14", "samples below contact_min_n that mean contact lost", ge=1
+    )
+    follow_band_n: float = param(
+        0.03,
+        "N",
+        "assumption A14",
+        "|F - F_ref| beyond which the loop is not following the head",
+        gt=0.0,
+    )
+    follow_samples: int = param(
+        20, "samples", "assumption A14", "samples beyond the band that raise the alarm", ge=1
+    )
+    retract_speed_mm_s: float = param(
+        10.0, "mm/s", "assumption A18", "bounded speed of RETRACT", gt=0.0
+    )
+    retract_distance_mm: float = param(
+        1.5, "mm", "assumption A18", "least distance RETRACT moves back from where it began", gt=0
+    )
+    retract_timeout_s: float = param(
+        2.0, "s", "assumption A18", "RETRACT not complete by then falls to DISABLE", gt=0.0
+    )
+
+
+FAULT_KINDS: tuple[str, ...] = (
+    "nan",
+    "inf",
+    "spike",
+    "stuck",
+    "dropout",
+    "encoder-jump",
+    "overrun",
+    "stall",
+    "force-bias",
+    "startle",
+)
+"""The fault kinds of ``--fault`` and of the campaign, in the order of issue 7."""
+
+FAULT_RANGE_FIELDS: dict[str, str] = {
+    "nan": "nan_samples",
+    "inf": "inf_samples",
+    "spike": "spike_n",
+    "stuck": "stuck_s",
+    "dropout": "dropout_samples",
+    "encoder-jump": "encoder_jump_mm",
+    "overrun": "overrun_ms",
+    "stall": "stall_s",
+    "force-bias": "force_bias_n",
+    "startle": "startle_mm",
+}
+"""The ``[faults]`` key holding each kind's magnitude range."""
+
+
+class FaultCampaignConfig(Section):
+    """Fault injection: magnitudes the campaign draws from, and the detection budgets.
+
+    Magnitude ranges are ``[low, high]`` of the absolute value; the campaign draws the sign
+    where the kind has one. A ``--fault`` without a magnitude takes the middle of the range.
+    """
+
+    nan_samples: list[float] = param(
+        [1.0, 50.0], "samples", "assumption A19", "consecutive NaN force readings"
+    )
+    inf_samples: list[float] = param(
+        [1.0, 50.0], "samples", "assumption A19", "consecutive infinite force readings"
+    )
+    dropout_samples: list[float] = param(
+        [1.0, 50.0], "samples", "assumption A19", "consecutive missing force samples"
+    )
+    spike_n: list[float] = param([0.05, 1.0], "N", "assumption A19", "one-sample force spike")
+    stuck_s: list[float] = param(
+        [0.2, 5.0], "s", "assumption A19", "how long the force reading stays frozen"
+    )
+    encoder_jump_mm: list[float] = param(
+        [0.1, 2.0], "mm", "assumption A19", "lasting jump of the encoder reading"
+    )
+    overrun_ms: list[float] = param(
+        [2.0, 50.0], "ms", "assumption A19", "how late one controller sample is"
+    )
+    stall_s: list[float] = param(
+        [0.2, 5.0], "s", "assumption A19", "how long the stage does not respond"
+    )
+    force_bias_n: list[float] = param(
+        [0.03, 0.3], "N", "assumption A19", "lasting step bias of the force reading"
+    )
+    startle_mm: list[float] = param(
+        [0.5, 3.0], "mm", "assumption A19", "size of a startle (a sudden lasting head motion)"
+    )
+    startle_rise_s: list[float] = param(
+        [0.1, 0.3], "s", "issue 7", "time a startle takes (a smooth step)"
+    )
+    detection_budget_samples: dict[str, int] = param(
+        {
+            "nan": 0,
+            "inf": 0,
+            "spike": 0,
+            "stuck": 25,
+            "dropout": 0,
+            "encoder-jump": 0,
+            "overrun": 0,
+            "stall": 1000,
+            "force-bias": 0,
+            "startle": 300,
+        },
+        "samples",
+        "assumption A19",
+        "largest allowed delay from injection to the first alarm, per fault kind",
+    )
+
+    @field_validator(*FAULT_RANGE_FIELDS.values(), "startle_rise_s")
+    @classmethod
+    def _range(cls, value: list[float]) -> list[float]:
+        if len(value) != 2 or not all(math.isfinite(v) for v in value):
+            raise ValueError(f"must be [low, high] of finite numbers, got {value}")
+        if not 0.0 < value[0] <= value[1]:
+            raise ValueError(f"must be [low, high] with 0 < low <= high, got {value}")
+        return value
+
+    @field_validator("detection_budget_samples")
+    @classmethod
+    def _budgets(cls, value: dict[str, int]) -> dict[str, int]:
+        unknown = sorted(set(value) - set(FAULT_KINDS))
+        if unknown:
+            raise ValueError(
+                f"unknown fault kind {unknown[0]!r} (allowed: {', '.join(FAULT_KINDS)})"
+            )
+        missing = [kind for kind in FAULT_KINDS if kind not in value]
+        if missing:
+            raise ValueError(f"needs a budget for every fault kind; missing {', '.join(missing)}")
+        if any(budget < 0 for budget in value.values()):
+            raise ValueError(f"budgets must be >= 0 samples, got {value}")
+        return value
+
+    def magnitude_range(self, kind: str) -> tuple[float, float]:
+        """The ``[low, high]`` of a kind's magnitude (absolute value, in the kind's unit)."""
+        low, high = getattr(self, FAULT_RANGE_FIELDS[kind])
+        return float(low), float(high)
+
+
 class Config(Section):
     """The whole configuration tree."""
 
@@ -476,6 +816,10 @@ class Config(Section):
     dob: DobConfig = DobConfig()
     experiment: ExperimentConfig = ExperimentConfig()
     design: DesignConfig = DesignConfig()
+    procedure: ProcedureConfig = ProcedureConfig()
+    cutter: CutterConfig = CutterConfig()
+    supervisor: SupervisorConfig = SupervisorConfig()
+    faults: FaultCampaignConfig = FaultCampaignConfig()
 
     @model_validator(mode="after")
     def _check(self) -> Config:
@@ -651,7 +995,12 @@ def to_toml(config: Config) -> str:
             table.comment(section.__doc__.strip().splitlines()[0])
         for key, sub_field in type(section).model_fields.items():
             value = getattr(section, key)
-            item = tomlkit.item(value)
+            if isinstance(value, dict):  # one line, so it carries its comment like the rest
+                table_value = tomlkit.inline_table()
+                table_value.update(value)
+                item = table_value
+            else:
+                item = tomlkit.item(value)
             extra = sub_field.json_schema_extra or {}
             assert isinstance(extra, dict)
             item.comment(

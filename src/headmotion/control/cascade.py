@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -30,6 +31,7 @@ from headmotion.control import dob, motion, pid
 from headmotion.control.dob import DisturbanceObserver
 from headmotion.control.motion import MotionController
 from headmotion.control.pid import PIDF
+from headmotion.layout import packed, span
 
 
 class Mode(enum.IntEnum):
@@ -55,21 +57,31 @@ class Mode(enum.IntEnum):
 
 MODE_LABELS = {Mode.NONE: "none", Mode.FORCE: "force", Mode.FORCE_DOB: "force+dob"}
 
-# parameter layout
-FORCE_REFERENCE = 0
-MOTION = 1
-FORCE = MOTION + motion.N_PARAMS
-DOB = FORCE + pid.N_PARAMS
-N_PARAMS = DOB + dob.N_PARAMS
 
-# state layout
-DISTURBANCE_ESTIMATE = 0
-POSITION_REFERENCE = 1
-HOLD_POSITION = 2
-MOTION_STATE = 3
-FORCE_STATE = MOTION_STATE + motion.N_STATE
-DOB_STATE = FORCE_STATE + pid.N_STATE
-N_STATE = DOB_STATE + dob.N_STATE
+class CascadeParams(NamedTuple):
+    """Parameter layout: field sizes (see :mod:`headmotion.layout`)."""
+
+    desired_force: int = 1  # N, the configured contact force
+    motion: int = motion.N_PARAMS
+    force: int = pid.N_PARAMS
+    dob: int = dob.N_PARAMS
+
+
+class CascadeState(NamedTuple):
+    """State layout: field sizes. The first slots are inputs and outputs of a sample."""
+
+    disturbance_estimate: int = 1  # out: d_hat, mm
+    position_reference: int = 1  # out: x_ref, mm
+    hold_position: int = 1  # in: x_ref of mode none (held stage, or a procedure's ramp), mm
+    force_setpoint: int = 1  # in: F_ref of the force modes, N
+    reference_offset: int = 1  # in: feed-forward added to x_ref in the force modes, mm
+    motion: int = motion.N_STATE
+    force: int = pid.N_STATE
+    dob: int = dob.N_STATE
+
+
+PARAMS, N_PARAMS = packed(CascadeParams)
+STATE, N_STATE = packed(CascadeState)
 
 
 @dataclass(frozen=True)
@@ -103,10 +115,10 @@ class Cascade:
     def params(self) -> NDArray[np.float64]:
         """The packed parameter vector read by :func:`cascade_step`."""
         p = np.zeros(N_PARAMS)
-        p[FORCE_REFERENCE] = self.desired_force
-        p[MOTION:FORCE] = self.motion_controller.params()
-        p[FORCE:DOB] = self.force_controller.params()
-        p[DOB:N_PARAMS] = self.observer.params()
+        p[PARAMS.desired_force] = self.desired_force
+        p[span(CascadeParams, "motion")] = self.motion_controller.params()
+        p[span(CascadeParams, "force")] = self.force_controller.params()
+        p[span(CascadeParams, "dob")] = self.observer.params()
         return p
 
     def initial_state(self, mode: Mode, position: float, force: float) -> NDArray[np.float64]:
@@ -117,14 +129,15 @@ class Cascade:
         estimate = self.observer.steady_estimate(position, force)
         feedforward = estimate if mode == Mode.FORCE_DOB else 0.0
         error = self.desired_force - force
-        state[DISTURBANCE_ESTIMATE] = estimate
-        state[POSITION_REFERENCE] = position
-        state[HOLD_POSITION] = position
-        state[MOTION_STATE:FORCE_STATE] = self.motion_controller.initial_state(position)
-        state[FORCE_STATE:DOB_STATE] = self.force_controller.initial_state(
+        state[STATE.disturbance_estimate] = estimate
+        state[STATE.position_reference] = position
+        state[STATE.hold_position] = position
+        state[STATE.force_setpoint] = self.desired_force
+        state[span(CascadeState, "motion")] = self.motion_controller.initial_state(position)
+        state[span(CascadeState, "force")] = self.force_controller.initial_state(
             output=position - feedforward, error=error
         )
-        state[DOB_STATE:N_STATE] = self.observer.initial_state(position, force)
+        state[span(CascadeState, "dob")] = self.observer.initial_state(position, force)
         return state
 
 
@@ -154,12 +167,12 @@ class CascadeController:
     @property
     def disturbance_estimate(self) -> float:
         """The latest DOB estimate d_hat, mm."""
-        return float(self.state[DISTURBANCE_ESTIMATE])
+        return float(self.state[STATE.disturbance_estimate])
 
     @property
     def position_reference(self) -> float:
         """The latest position reference x_ref, mm."""
-        return float(self.state[POSITION_REFERENCE])
+        return float(self.state[STATE.position_reference])
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -170,15 +183,63 @@ def cascade_step(
 
     The disturbance estimate and the position reference are left in ``state`` for logging.
     """
-    estimate = dob.dob_step(p, state, position, force, DOB, DOB_STATE)
+    estimate = dob.dob_step(p, state, position, force, PARAMS.dob, STATE.dob)
     if mode == 0:
-        reference = state[HOLD_POSITION]
+        reference = state[STATE.hold_position]
     else:
         feedforward = estimate if mode == 2 else 0.0
         reference = pid.pid_step(
-            p, state, p[FORCE_REFERENCE] - force, feedforward, FORCE, FORCE_STATE
+            p,
+            state,
+            state[STATE.force_setpoint] - force,
+            feedforward + state[STATE.reference_offset],
+            PARAMS.force,
+            STATE.force,
         )
-    command = motion.motion_step(p, state, reference, position, MOTION, MOTION_STATE)
-    state[DISTURBANCE_ESTIMATE] = estimate
-    state[POSITION_REFERENCE] = reference
+    command = motion.motion_step(p, state, reference, position, PARAMS.motion, STATE.motion)
+    state[STATE.disturbance_estimate] = estimate
+    state[STATE.position_reference] = reference
     return command
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def engage_force_control(
+    p: NDArray[np.float64], state: NDArray[np.float64], force: float, mode: int
+) -> None:
+    """Switch from mode none to a force mode without a bump in x_ref.
+
+    The force controller's integral is set so that, for the current force error, its output
+    equals the position reference the stage is following now; its derivative starts at rest.
+    """
+    feedforward = state[STATE.reference_offset]
+    if mode == 2:
+        feedforward += state[STATE.disturbance_estimate]
+    error = state[STATE.force_setpoint] - force
+    at = STATE.force
+    ki = p[PARAMS.force + pid.KI]
+    proportional = p[PARAMS.force + pid.KP] * error
+    state[at + pid.INTEGRAL] = (state[STATE.position_reference] - feedforward - proportional) / ki
+    state[at + pid.DERIVATIVE] = 0.0
+    state[at + pid.PREV_ERROR] = error
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def engage_position_control(
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    reference: float,
+    position: float,
+    rebase: bool,
+) -> None:
+    """Switch to mode none, tracking ``reference`` from now on, without a derivative kick.
+
+    With ``rebase`` (the encoder reading jumped), the motion controller's velocity estimate
+    also restarts from ``position``, so the jump is not taken for a motion.
+    """
+    state[STATE.hold_position] = reference
+    at = STATE.motion
+    state[at + motion.PREV_ERROR] = reference - position
+    state[at + motion.RATE] = 0.0
+    if rebase:
+        state[at + motion.PREV_POSITION] = position
+        state[at + motion.VELOCITY] = 0.0

@@ -115,7 +115,7 @@ def run_scenario(
     force_sensor_p = plant_p[FORCE_SENSOR:ENCODER]
     encoder_p = plant_p[ENCODER:N_PLANT_PARAMS]
     contact_s = plant_s[CONTACT_STATE:N_PLANT_STATE]
-    force_reference = control_p[cascade.FORCE_REFERENCE]
+    force_reference = control_p[cascade.PARAMS.desired_force]
     one_sided = contact_p[contact.ONE_SIDED] != 0.0
     noisy_force = force_sensor_p[sensors.NOISE_STD] != 0.0
     noisy_position = encoder_p[sensors.NOISE_STD] != 0.0
@@ -149,7 +149,7 @@ def run_scenario(
         command = cascade.cascade_step(
             control_p, control_s, measured_position, measured_force, mode
         )
-        estimate = control_s[cascade.DISTURBANCE_ESTIMATE]
+        estimate = control_s[cascade.STATE.disturbance_estimate]
         in_contact = true_force > 0.0 or not one_sided
 
         if k >= window_start:
@@ -178,7 +178,7 @@ def run_scenario(
                 record[row, REC_ESTIMATE] = estimate
                 record[row, REC_COMMAND] = command
                 record[row, REC_CONTACT] = 1.0 if in_contact else 0.0
-                record[row, REC_POSITION_REFERENCE] = control_s[cascade.POSITION_REFERENCE]
+                record[row, REC_POSITION_REFERENCE] = control_s[cascade.STATE.position_reference]
 
         # the stage needs every sub-step (friction); the membrane, linear in its load, takes
         # the period's sub-step loads in one fused update

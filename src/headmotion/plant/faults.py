@@ -1,0 +1,262 @@
+"""Device-side fault injection: what goes wrong in the sensors, the drive, the timing and the head.
+
+A fault is ``KIND@TIME_S[:MAGNITUDE]`` (:func:`parse_fault`). The kinds and what MAGNITUDE is:
+
+=============  ==========================================================  ===============
+kind           effect from TIME_S on                                      magnitude
+=============  ==========================================================  ===============
+nan            the force reading is NaN                                    samples
+inf            the force reading is +inf (-inf for a negative magnitude)   samples
+spike          one force reading is off by MAGNITUDE                       N (signed)
+stuck          the force reading freezes at its value                      s
+dropout        force samples do not arrive                                 samples
+encoder-jump   the encoder reading jumps by MAGNITUDE, and stays off       mm (signed)
+overrun        one controller sample is late: the drive holds the command  ms
+stall          the stage does not respond to the command                   s
+force-bias     the force reading steps by MAGNITUDE, and stays off         N (signed)
+startle        the head moves by MAGNITUDE in a smooth step of             mm (signed;
+               ``faults.startle_rise_s`` (a hazard, not a device fault)    < 0: toward
+                                                                           the device)
+=============  ==========================================================  ===============
+
+Without a magnitude a fault takes the middle of its campaign range in ``[faults]``.
+
+The functions here run on the device side of the simulated loop, per sample, from a packed
+fault list, so the simulator, the fault campaign and the runtime's simulated device inject the
+same faults.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from headmotion.config import FAULT_KINDS, Config
+from headmotion.errors import UserError
+from headmotion.layout import packed
+
+MAX_FAULTS = 8
+(NAN, INF, SPIKE, STUCK, DROPOUT, ENCODER_JUMP, OVERRUN, STALL, FORCE_BIAS, STARTLE) = range(10)
+KIND_CODES = {kind: code for code, kind in enumerate(FAULT_KINDS)}
+FOREVER = 2.0**62
+"""End step of a lasting fault."""
+COUNT_KINDS = ("nan", "inf", "dropout")
+"""Kinds whose magnitude is a number of samples."""
+SIGNED_KINDS = ("spike", "encoder-jump", "force-bias", "startle", "inf")
+
+
+class FaultSlot(NamedTuple):
+    """Layout of one fault in the packed list: field sizes."""
+
+    kind: int = 1
+    start: int = 1  # first control step
+    end: int = 1  # first step after the fault (FOREVER for lasting faults)
+    magnitude: int = 1
+    rise: int = 1  # startle: seconds of the smooth step
+    start_time: int = 1  # s
+
+
+SLOT, SLOT_SIZE = packed(FaultSlot)
+COUNT = 0
+SLOTS = 1
+N_PARAMS = SLOTS + MAX_FAULTS * SLOT_SIZE
+N_STATE = MAX_FAULTS  # the frozen reading of a stuck fault
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One injected fault.
+
+    Parameters
+    ----------
+    kind
+        One of :data:`~headmotion.config.FAULT_KINDS`.
+    time_s
+        When it starts, s from the start of the run.
+    magnitude
+        Its size, in the kind's unit (see the module table).
+    rise_s
+        For a startle, the duration of its smooth step.
+    """
+
+    kind: str
+    time_s: float
+    magnitude: float
+    rise_s: float = 0.0
+
+    @property
+    def label(self) -> str:
+        """The fault as it is written on the command line."""
+        return f"{self.kind}@{self.time_s:g}:{self.magnitude:g}"
+
+    def slot(self, control_period_s: float) -> NDArray[np.float64]:
+        """The packed slot of this fault."""
+        start = round(self.time_s / control_period_s)
+        end: float
+        if self.kind in COUNT_KINDS:
+            end = start + max(round(abs(self.magnitude)), 1)
+        elif self.kind in ("stuck", "stall"):
+            end = start + max(round(self.magnitude / control_period_s), 1)
+        elif self.kind in ("spike", "overrun"):
+            end = start + 1
+        else:
+            end = FOREVER
+        slot = np.zeros(SLOT_SIZE)
+        slot[SLOT.kind] = KIND_CODES[self.kind]
+        slot[SLOT.start] = start
+        slot[SLOT.end] = end
+        slot[SLOT.magnitude] = self.magnitude
+        slot[SLOT.rise] = self.rise_s
+        slot[SLOT.start_time] = self.time_s
+        return slot
+
+
+def pack_faults(faults: list[Fault], control_period_s: float) -> NDArray[np.float64]:
+    """The packed fault list read by the per-sample functions."""
+    if len(faults) > MAX_FAULTS:
+        raise UserError(f"--fault: {len(faults)} faults exceed the limit of {MAX_FAULTS}")
+    p = np.zeros(N_PARAMS)
+    p[COUNT] = len(faults)
+    for i, fault in enumerate(faults):
+        p[SLOTS + i * SLOT_SIZE : SLOTS + (i + 1) * SLOT_SIZE] = fault.slot(control_period_s)
+    return p
+
+
+def default_magnitude(config: Config, kind: str) -> float:
+    """The middle of the kind's campaign range; a startle moves toward the device."""
+    low, high = config.faults.magnitude_range(kind)
+    middle = 0.5 * (low + high)
+    if kind in COUNT_KINDS:
+        middle = float(round(middle))
+    return -middle if kind == "startle" else middle
+
+
+def parse_fault(spec: str, config: Config, end_s: float | None = None) -> Fault:
+    """Parse ``KIND@TIME_S[:MAGNITUDE]``.
+
+    Raises
+    ------
+    UserError
+        Naming the part of the spec that is wrong and what is allowed: an unknown kind, a time
+        that is not a number, negative or past ``end_s``, or a magnitude that is not a number
+        or outside what the kind allows.
+    """
+    kind, at, rest = spec.partition("@")
+    if not at:
+        raise UserError(f"--fault {spec!r}: expected KIND@TIME_S[:MAGNITUDE]")
+    if kind not in KIND_CODES:
+        raise UserError(
+            f"--fault {spec!r}: unknown kind {kind!r} (allowed: {', '.join(FAULT_KINDS)})"
+        )
+    time_text, colon, magnitude_text = rest.partition(":")
+    time_s = _number(spec, "TIME_S", time_text)
+    if time_s < 0.0:
+        raise UserError(f"--fault {spec!r}: TIME_S = {time_text} must be >= 0")
+    if end_s is not None and time_s >= end_s:
+        raise UserError(
+            f"--fault {spec!r}: TIME_S = {time_text} is past the end of the run ({end_s:g} s)"
+        )
+    if colon:
+        magnitude = _number(spec, "MAGNITUDE", magnitude_text)
+        if magnitude == 0.0 or (kind not in SIGNED_KINDS and magnitude < 0.0):
+            allowed = "non-zero" if kind in SIGNED_KINDS else "positive"
+            raise UserError(f"--fault {spec!r}: MAGNITUDE = {magnitude_text} must be {allowed}")
+    else:
+        magnitude = default_magnitude(config, kind)
+    rise = sum(config.faults.startle_rise_s) / 2.0 if kind == "startle" else 0.0
+    return Fault(kind, time_s, magnitude, rise)
+
+
+def _number(spec: str, name: str, text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise UserError(f"--fault {spec!r}: {name} = {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise UserError(f"--fault {spec!r}: {name} = {text} is not finite")
+    return value
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def active(p: NDArray[np.float64], i: int, k: int) -> bool:
+    """Whether fault ``i`` is active at control step ``k``."""
+    at = SLOTS + i * SLOT_SIZE
+    return p[at + SLOT.start] <= k < p[at + SLOT.end]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def force_fault(
+    p: NDArray[np.float64], s: NDArray[np.float64], k: int, reading: float
+) -> tuple[float, bool]:
+    """The force reading as the faulty sensor reports it at step ``k``, and whether it arrived."""
+    valid = True
+    for i in range(int(p[COUNT])):
+        at = SLOTS + i * SLOT_SIZE
+        kind = int(p[at + SLOT.kind])
+        if kind == FORCE_BIAS and k >= p[at + SLOT.start]:
+            reading += p[at + SLOT.magnitude]
+        if not active(p, i, k):
+            continue
+        if kind == NAN:
+            reading = math.nan
+        elif kind == INF:
+            reading = math.inf if p[at + SLOT.magnitude] > 0.0 else -math.inf
+        elif kind == SPIKE:
+            reading += p[at + SLOT.magnitude]
+        elif kind == STUCK:
+            if k == p[at + SLOT.start]:
+                s[i] = reading
+            reading = s[i]
+        elif kind == DROPOUT:
+            valid = False
+    return reading, valid
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def position_fault(p: NDArray[np.float64], k: int, reading: float) -> float:
+    """The encoder reading at step ``k`` with any jump applied."""
+    for i in range(int(p[COUNT])):
+        at = SLOTS + i * SLOT_SIZE
+        if int(p[at + SLOT.kind]) == ENCODER_JUMP and k >= p[at + SLOT.start]:
+            reading += p[at + SLOT.magnitude]
+    return reading
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def stage_stalled(p: NDArray[np.float64], k: int) -> bool:
+    """Whether the stage ignores its command at step ``k``."""
+    for i in range(int(p[COUNT])):
+        if int(p[SLOTS + i * SLOT_SIZE + SLOT.kind]) == STALL and active(p, i, k):
+            return True
+    return False
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def late_steps(p: NDArray[np.float64], k: int, period: float) -> int:
+    """How many control periods the controller's sample at step ``k`` is late (0: on time)."""
+    late = 0
+    for i in range(int(p[COUNT])):
+        at = SLOTS + i * SLOT_SIZE
+        if int(p[at + SLOT.kind]) == OVERRUN and k == p[at + SLOT.start]:
+            late = max(late, int(p[at + SLOT.magnitude] * 0.001 / period + 0.5))
+    return late
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def head_offset(p: NDArray[np.float64], t: float) -> float:
+    """Displacement of the head by startles at time ``t`` (s), mm: a raised-cosine step."""
+    offset = 0.0
+    for i in range(int(p[COUNT])):
+        at = SLOTS + i * SLOT_SIZE
+        if int(p[at + SLOT.kind]) == STARTLE:
+            fraction = (t - p[at + SLOT.start_time]) / p[at + SLOT.rise]
+            if fraction >= 1.0:
+                offset += p[at + SLOT.magnitude]
+            elif fraction > 0.0:
+                offset += p[at + SLOT.magnitude] * 0.5 * (1.0 - math.cos(math.pi * fraction))
+    return offset

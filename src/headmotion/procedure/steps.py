@@ -1,0 +1,502 @@
+"""The five-step working process of the device (Fig. 2 of the paper) as a state machine.
+
+========================  ====  =========================================================
+state                     step  what happens
+========================  ====  =========================================================
+IDLE                            waiting for the start request (the simulator starts at once)
+STANDOFF                  (a)   hold where the support arm left the tube
+SELF_TEST_FORCE           (a)   force zero (tare) and noise level, out of contact
+SELF_TEST_ENCODER         (a)   move back by ``encoder_test_mm`` and return; the encoder
+                                must follow
+APPROACH                  (b)   toward the membrane at ``approach_speed_mm_s`` until the
+                                force crosses ``touch_threshold_n``
+SETTLE                    (b)   compensation engaged (the selected mode) from the touch on;
+                                wait until ``|F - F_ref| <= settle_band_n`` for the dwell
+MYRINGOTOMY               (c)   the CR mechanism moves the cutter out, holds it for the
+                                incision, and brings it back just inside the tube
+INSERTION_DWELL           (d)   the force error must again stay inside the band for the dwell
+INSERTION                 (d)   the force reference rises by P_fn(0) x ``insertion_depth_mm``
+                                at ``insertion_speed_mm_s`` (the holder advances that far on
+                                the nominal membrane) and is held
+RELEASE                   (e)   the cutter goes fully into the holder, releasing the tube
+WITHDRAW                  (e)   back to the standoff at ``withdraw_speed_mm_s``
+DONE                            success
+PAUSED                    (c-d) see below
+FAILED                          the supervisor holds the device in a safe state
+========================  ====  =========================================================
+
+**Pause rule** (steps (c) and (d)): when the supervisor reports that contact is lost or that
+the force error has left the follow band (the head moves faster than the loop can follow), the
+cutter goes back inside the tube and the insertion stops where it is, while compensation goes
+on. When the force error has been back inside ``settle_band_n`` for ``resume_dwell_s``, the
+step resumes: a myringotomy starts again from the cutter-out move, an insertion continues from
+its present depth. A pause longer than ``pause_timeout_s``, or more than ``max_pauses`` pauses,
+aborts the procedure, and the supervisor retracts.
+
+**Success** (the paper's §2, after ref. [13]): during (c)-(d) the relative motion between the
+tube and the membrane and the contact force stay within thresholds. On the device the
+relative motion is estimated as ``x - d_hat`` against where the force reference puts the tube
+on the nominal membrane; the simulator also checks the truth (:mod:`headmotion.sim.procedure`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from headmotion.compiled import compiled_loop
+from headmotion.config import Config
+from headmotion.layout import packed
+
+IDLE = 0
+STANDOFF = 1
+SELF_TEST_FORCE = 2
+SELF_TEST_ENCODER = 3
+APPROACH = 4
+SETTLE = 5
+MYRINGOTOMY = 6
+INSERTION_DWELL = 7
+INSERTION = 8
+RELEASE = 9
+WITHDRAW = 10
+DONE = 11
+PAUSED = 12
+FAILED = 13
+STATE_NAMES = (
+    "IDLE",
+    "STANDOFF",
+    "SELF_TEST_FORCE",
+    "SELF_TEST_ENCODER",
+    "APPROACH",
+    "SETTLE",
+    "MYRINGOTOMY",
+    "INSERTION_DWELL",
+    "INSERTION",
+    "RELEASE",
+    "WITHDRAW",
+    "DONE",
+    "PAUSED",
+    "FAILED",
+)
+STEP_LETTERS = ("", "a", "a", "a", "b", "b", "c", "d", "d", "e", "e", "", "", "")
+"""The paper's step (a)-(e) of each state; PAUSED counts as the step it interrupted."""
+
+# how the cascade is driven
+POSITION_CONTROL = 0
+COMPENSATION = 1
+
+# why a procedure ended
+REASON_NONE = 0
+REASON_FORCE_ZERO = 1
+REASON_NOISE = 2
+REASON_ENCODER = 3
+REASON_NO_TOUCH = 4
+REASON_NOT_SETTLED = 5
+REASON_CUTTER = 6
+REASON_PAUSE_TIMEOUT = 7
+REASON_TOO_MANY_PAUSES = 8
+REASON_TIMEOUT = 9
+REASON_SAFETY = 10
+REASONS = (
+    "completed",
+    "self-test: the force zero is beyond procedure.force_zero_max_n",
+    "self-test: the force noise is beyond procedure.noise_max_n",
+    "self-test: the encoder did not follow the test move",
+    "no touch within procedure.touch_timeout_s",
+    "the force error did not stay inside the band for the dwell within procedure.settle_timeout_s",
+    "the cutter did not reach its position within cutter.move_timeout_s",
+    "paused longer than procedure.pause_timeout_s: head motion beyond what the loop can follow",
+    "paused more than procedure.max_pauses times: head motion beyond what the loop can follow",
+    "not finished within procedure.timeout_s",
+    "the safety supervisor stopped the procedure",
+)
+
+
+class ProcedureParams(NamedTuple):
+    """Parameter layout: field sizes. Times are in samples, speeds in mm per sample."""
+
+    mode: int = 1  # the compensation mode engaged from the touch on
+    auto_start: int = 1
+    standoff_settle: int = 1
+    self_test: int = 1
+    force_zero_max: int = 1
+    noise_max: int = 1
+    encoder_test: int = 1
+    encoder_tolerance: int = 1
+    encoder_timeout: int = 1
+    approach_step: int = 1
+    touch_threshold: int = 1
+    touch_timeout: int = 1
+    desired_force: int = 1
+    band: int = 1
+    dwell: int = 1
+    settle_timeout: int = 1
+    cutter_home: int = 1
+    cutter_in_tube: int = 1
+    cutter_out: int = 1
+    cutter_tolerance: int = 1
+    cutter_timeout: int = 1
+    myringotomy_dwell: int = 1
+    insertion_depth: int = 1
+    insertion_step: int = 1
+    insertion_hold: int = 1
+    stiffness: int = 1  # P_fn(0), N/mm
+    withdraw_step: int = 1
+    position_tolerance: int = 1
+    resume_dwell: int = 1
+    pause_timeout: int = 1
+    max_pauses: int = 1
+    relative_motion_max: int = 1
+    force_min: int = 1
+    force_max: int = 1
+    timeout: int = 1
+
+
+class ProcedureState(NamedTuple):
+    """State layout: field sizes. The first fields are outputs read every sample."""
+
+    step: int = 1  # one of the states above
+    control: int = 1  # out: POSITION_CONTROL or COMPENSATION
+    reference: int = 1  # out: position reference in POSITION_CONTROL, mm
+    setpoint: int = 1  # out: force reference in COMPENSATION, N
+    offset: int = 1  # out: feed-forward of the insertion, mm
+    cutter_target: int = 1  # out: CR mechanism target, mm
+    reason: int = 1  # out: why the procedure ended (REASONS)
+    success: int = 1  # out: 1 once DONE with the device's own criteria met
+    released: int = 1  # the tube has been released
+    self_test_done: int = 1  # out: 1 on the sample the self-test result is ready
+    force_zero: int = 1  # self-test result, N
+    noise: int = 1  # self-test result, N
+    samples: int = 1  # samples in the present state
+    phase: int = 1  # sub-step within the state
+    phase_samples: int = 1
+    dwell: int = 1  # samples the force error has been inside the band
+    pauses: int = 1
+    paused_from: int = 1
+    resume_phase: int = 1
+    elapsed: int = 1  # samples since the start
+    sum_force: int = 1
+    sum_force_sq: int = 1
+    standoff: int = 1  # mm
+    test_target: int = 1  # mm
+    violation: int = 1  # the device's own success criteria were broken in (c)-(d)
+    start_requested: int = 1
+
+
+PARAMS, N_PARAMS = packed(ProcedureParams)
+STATE, N_STATE = packed(ProcedureState)
+
+
+@dataclass(frozen=True)
+class Procedure:
+    """The procedure's parameters from ``[procedure]``, ``[cutter]`` and the force loop."""
+
+    config: Config
+    mode: int
+    auto_start: bool = True
+
+    def params(self) -> NDArray[np.float64]:
+        """The packed parameter vector."""
+        c = self.config
+        pr, cutter, ts = c.procedure, c.cutter, c.simulation.control_period_s
+
+        def samples(seconds: float) -> int:
+            return max(round(seconds / ts), 1)
+
+        values = {
+            "mode": self.mode,
+            "auto_start": 1.0 if self.auto_start else 0.0,
+            "standoff_settle": samples(pr.standoff_settle_s),
+            "self_test": samples(pr.self_test_s),
+            "force_zero_max": pr.force_zero_max_n,
+            "noise_max": pr.noise_max_n,
+            "encoder_test": pr.encoder_test_mm,
+            "encoder_tolerance": pr.encoder_test_tolerance_mm,
+            "encoder_timeout": samples(pr.encoder_test_timeout_s),
+            "approach_step": pr.approach_speed_mm_s * ts,
+            "touch_threshold": pr.touch_threshold_n,
+            "touch_timeout": samples(pr.touch_timeout_s),
+            "desired_force": c.force_controller.desired_force_n,
+            "band": pr.settle_band_n,
+            "dwell": samples(pr.settle_dwell_s),
+            "settle_timeout": samples(pr.settle_timeout_s),
+            "cutter_home": cutter.home_mm,
+            "cutter_in_tube": cutter.in_tube_mm,
+            "cutter_out": cutter.out_mm,
+            "cutter_tolerance": cutter.tolerance_mm,
+            "cutter_timeout": samples(cutter.move_timeout_s),
+            "myringotomy_dwell": samples(pr.myringotomy_dwell_s),
+            "insertion_depth": pr.insertion_depth_mm,
+            "insertion_step": pr.insertion_speed_mm_s * ts,
+            "insertion_hold": samples(pr.insertion_hold_s),
+            "stiffness": c.membrane.nominal_dc_stiffness_n_per_mm,
+            "withdraw_step": pr.withdraw_speed_mm_s * ts,
+            "position_tolerance": pr.position_tolerance_mm,
+            "resume_dwell": samples(pr.resume_dwell_s),
+            "pause_timeout": samples(pr.pause_timeout_s),
+            "max_pauses": pr.max_pauses,
+            "relative_motion_max": pr.relative_motion_max_mm,
+            "force_min": pr.contact_force_min_n,
+            "force_max": pr.contact_force_max_n,
+            "timeout": samples(pr.timeout_s),
+        }
+        p = np.zeros(N_PARAMS)
+        for name, value in values.items():
+            p[getattr(PARAMS, name)] = value
+        return p
+
+    def initial_state(self, position: float) -> NDArray[np.float64]:
+        """IDLE, holding ``position``, the cutter just inside the tube (holding it)."""
+        s = np.zeros(N_STATE)
+        s[STATE.step] = IDLE
+        s[STATE.control] = POSITION_CONTROL
+        s[STATE.reference] = position
+        s[STATE.standoff] = position
+        s[STATE.setpoint] = self.config.force_controller.desired_force_n
+        s[STATE.cutter_target] = self.config.cutter.in_tube_mm
+        return s
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def go(s: NDArray[np.float64], step: int) -> None:
+    """Enter ``step``: its clocks and sub-phase start from zero."""
+    s[STATE.step] = step
+    s[STATE.samples] = 0.0
+    s[STATE.phase] = 0.0
+    s[STATE.phase_samples] = 0.0
+    s[STATE.dwell] = 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def fail(s: NDArray[np.float64], reason: int) -> None:
+    """End the procedure: the supervisor takes over."""
+    go(s, FAILED)
+    s[STATE.reason] = reason
+    s[STATE.success] = 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def next_phase(s: NDArray[np.float64]) -> None:
+    """Advance the sub-phase of the present state."""
+    s[STATE.phase] += 1.0
+    s[STATE.phase_samples] = 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def ramp(value: float, target: float, step: float) -> float:
+    """``value`` moved toward ``target`` by at most ``step``."""
+    if value < target:
+        return min(value + step, target)
+    return max(value - step, target)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def dwell_complete(
+    p: NDArray[np.float64], s: NDArray[np.float64], force: float, needed: float
+) -> bool:
+    """Count samples with the force error inside the band; True once ``needed`` in a row."""
+    if abs(force - s[STATE.setpoint]) <= p[PARAMS.band]:
+        s[STATE.dwell] += 1.0
+    else:
+        s[STATE.dwell] = 0.0
+    return s[STATE.dwell] >= needed
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def cutter_at(p: NDArray[np.float64], s: NDArray[np.float64], cutter: float) -> bool:
+    """Whether the cutter has reached its target."""
+    return abs(cutter - s[STATE.cutter_target]) <= p[PARAMS.cutter_tolerance]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def in_contact_step(step: int) -> bool:
+    """States with the tube on the membrane and compensation engaged, (b) to (e)."""
+    return SETTLE <= step <= RELEASE or step == PAUSED
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def engaged_step(step: int) -> bool:
+    """States of (c)-(d), where the success criteria apply."""
+    return MYRINGOTOMY <= step <= INSERTION or step == PAUSED
+
+
+@compiled_loop
+def procedure_step(
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    position: float,
+    force: float,
+    estimate: float,
+    cutter: float,
+    pause_alarm: bool,
+) -> None:
+    """One sample of the procedure from accepted readings; writes its outputs into ``s``.
+
+    ``position`` and ``force`` are the encoder reading (mm) and the tared force (N) the
+    supervisor accepted, ``estimate`` the DOB's d_hat (mm), ``cutter`` the CR mechanism's
+    position (mm), and ``pause_alarm`` whether the supervisor reports contact lost or the
+    head moving faster than the loop can follow.
+    """
+    step = int(s[STATE.step])
+    s[STATE.samples] += 1.0
+    s[STATE.phase_samples] += 1.0
+    s[STATE.self_test_done] = 0.0
+    if step != IDLE and step != DONE and step != FAILED:
+        s[STATE.elapsed] += 1.0
+        if s[STATE.elapsed] > p[PARAMS.timeout]:
+            fail(s, REASON_TIMEOUT)
+            return
+    elapsed = s[STATE.samples]
+
+    if step == IDLE:
+        s[STATE.control] = POSITION_CONTROL
+        if p[PARAMS.auto_start] != 0.0 or s[STATE.start_requested] != 0.0:
+            s[STATE.start_requested] = 0.0
+            s[STATE.standoff] = position
+            s[STATE.reference] = position
+            s[STATE.elapsed] = 0.0
+            s[STATE.pauses] = 0.0
+            s[STATE.violation] = 0.0
+            s[STATE.reason] = REASON_NONE
+            s[STATE.released] = 0.0
+            s[STATE.offset] = 0.0
+            s[STATE.setpoint] = p[PARAMS.desired_force]
+            s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
+            go(s, STANDOFF)
+    elif step == STANDOFF:
+        if elapsed >= p[PARAMS.standoff_settle]:
+            s[STATE.sum_force] = 0.0
+            s[STATE.sum_force_sq] = 0.0
+            go(s, SELF_TEST_FORCE)
+    elif step == SELF_TEST_FORCE:
+        s[STATE.sum_force] += force
+        s[STATE.sum_force_sq] += force * force
+        if elapsed >= p[PARAMS.self_test]:
+            mean = s[STATE.sum_force] / elapsed
+            variance = max(s[STATE.sum_force_sq] / elapsed - mean * mean, 0.0)
+            s[STATE.force_zero] = mean
+            s[STATE.noise] = np.sqrt(variance * elapsed / max(elapsed - 1.0, 1.0))
+            if abs(mean) > p[PARAMS.force_zero_max]:
+                fail(s, REASON_FORCE_ZERO)
+            elif s[STATE.noise] > p[PARAMS.noise_max]:
+                fail(s, REASON_NOISE)
+            else:
+                s[STATE.self_test_done] = 1.0
+                s[STATE.test_target] = s[STATE.standoff] - p[PARAMS.encoder_test]
+                go(s, SELF_TEST_ENCODER)
+    elif step == SELF_TEST_ENCODER:
+        returning = s[STATE.phase] != 0.0
+        target = s[STATE.standoff] if returning else s[STATE.test_target]
+        s[STATE.reference] = ramp(s[STATE.reference], target, p[PARAMS.approach_step])
+        if s[STATE.reference] == target and abs(position - target) <= p[PARAMS.encoder_tolerance]:
+            if not returning:
+                next_phase(s)
+            else:
+                s[STATE.reference] = s[STATE.standoff]
+                go(s, APPROACH)
+        elif elapsed >= p[PARAMS.encoder_timeout]:
+            fail(s, REASON_ENCODER)
+    elif step == APPROACH:
+        s[STATE.reference] += p[PARAMS.approach_step]
+        if force > p[PARAMS.touch_threshold]:
+            s[STATE.control] = COMPENSATION
+            s[STATE.setpoint] = p[PARAMS.desired_force]
+            s[STATE.offset] = 0.0
+            go(s, SETTLE)
+        elif elapsed >= p[PARAMS.touch_timeout]:
+            fail(s, REASON_NO_TOUCH)
+    elif step == SETTLE or step == INSERTION_DWELL:
+        if step == INSERTION_DWELL and pause_alarm:
+            pause(p, s, step)
+        elif dwell_complete(p, s, force, p[PARAMS.dwell]):
+            go(s, MYRINGOTOMY if step == SETTLE else INSERTION)
+        elif elapsed >= p[PARAMS.settle_timeout]:
+            fail(s, REASON_NOT_SETTLED)
+    elif step == MYRINGOTOMY:
+        if pause_alarm:
+            pause(p, s, step)
+        else:
+            myringotomy(p, s, cutter)
+    elif step == INSERTION:
+        if pause_alarm:
+            pause(p, s, step)
+        elif int(s[STATE.phase]) == 0:
+            s[STATE.offset] = min(
+                s[STATE.offset] + p[PARAMS.insertion_step], p[PARAMS.insertion_depth]
+            )
+            s[STATE.setpoint] = p[PARAMS.desired_force] + p[PARAMS.stiffness] * s[STATE.offset]
+            if s[STATE.offset] >= p[PARAMS.insertion_depth]:
+                next_phase(s)
+        elif s[STATE.phase_samples] >= p[PARAMS.insertion_hold]:
+            s[STATE.cutter_target] = p[PARAMS.cutter_home]
+            go(s, RELEASE)
+    elif step == PAUSED:
+        s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
+        if dwell_complete(p, s, force, p[PARAMS.resume_dwell]) and not pause_alarm:
+            phase = s[STATE.resume_phase]
+            go(s, int(s[STATE.paused_from]))
+            s[STATE.phase] = phase
+        elif elapsed >= p[PARAMS.pause_timeout]:
+            fail(s, REASON_PAUSE_TIMEOUT)
+    elif step == RELEASE:
+        if cutter_at(p, s, cutter):
+            s[STATE.released] = 1.0
+            s[STATE.control] = POSITION_CONTROL
+            s[STATE.reference] = position
+            go(s, WITHDRAW)
+        elif elapsed >= p[PARAMS.cutter_timeout]:
+            fail(s, REASON_CUTTER)
+    elif step == WITHDRAW:
+        s[STATE.reference] = ramp(s[STATE.reference], s[STATE.standoff], p[PARAMS.withdraw_step])
+        if abs(position - s[STATE.standoff]) <= p[PARAMS.position_tolerance]:
+            s[STATE.success] = 0.0 if s[STATE.violation] != 0.0 else 1.0
+            go(s, DONE)
+
+    step = int(s[STATE.step])
+    if engaged_step(step):
+        relative = (position - estimate) - s[STATE.setpoint] / p[PARAMS.stiffness]
+        if (
+            abs(relative) > p[PARAMS.relative_motion_max]
+            or force < p[PARAMS.force_min]
+            or force > p[PARAMS.force_max]
+        ):
+            s[STATE.violation] = 1.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def myringotomy(p: NDArray[np.float64], s: NDArray[np.float64], cutter: float) -> None:
+    """Cutter out (phase 0), hold for the incision (1), back just inside the tube (2)."""
+    phase = int(s[STATE.phase])
+    if phase == 0:
+        s[STATE.cutter_target] = p[PARAMS.cutter_out]
+        if cutter_at(p, s, cutter):
+            next_phase(s)
+        elif s[STATE.phase_samples] >= p[PARAMS.cutter_timeout]:
+            fail(s, REASON_CUTTER)
+    elif phase == 1:
+        if s[STATE.phase_samples] >= p[PARAMS.myringotomy_dwell]:
+            s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
+            next_phase(s)
+    elif cutter_at(p, s, cutter):
+        go(s, INSERTION_DWELL)
+    elif s[STATE.phase_samples] >= p[PARAMS.cutter_timeout]:
+        fail(s, REASON_CUTTER)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def pause(p: NDArray[np.float64], s: NDArray[np.float64], step: int) -> None:
+    """Interrupt a step of (c)-(d) by the pause rule, or abort past ``max_pauses``."""
+    s[STATE.pauses] += 1.0
+    if s[STATE.pauses] > p[PARAMS.max_pauses]:
+        fail(s, REASON_TOO_MANY_PAUSES)
+        return
+    # an insertion resumes where it stopped; a myringotomy starts again from the cutter out
+    s[STATE.paused_from] = step
+    phase = s[STATE.phase] if step == INSERTION else 0.0
+    go(s, PAUSED)
+    s[STATE.resume_phase] = phase
+    s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]

@@ -1,0 +1,540 @@
+"""The safety supervisor: it screens every sample and owns the safe states.
+
+It sits between the sensors and the controller, and between the controller and the stage.
+
+**Screening** (:func:`screen_sample`), before the controller runs. A sample that fails is
+*rejected*: the controller is not stepped with it and the previous command is held.
+
+* force reading missing (dropout), not finite, or beyond the sensor's range;
+* force *innovation*: the reading against its one-step prediction from the accepted history.
+  P_fn has relative degree one, so the contact force is continuously differentiable and its
+  second difference at 1 kHz is bounded by the membrane gains times the largest relative speed:
+  under 2 uN, far below the sensor noise. A reading more than ``innovation_sigmas`` noise
+  levels (from the self-test) off the prediction is an *outlier* (a spike) and is rejected; if
+  the next reading is still off the same prediction, the force has *stepped* (a bias, a broken
+  bridge), and the force is unknown. The same test seen from the DOB: d_hat = Q(x - P_fn^-1 F)
+  would have to move faster than any head can.
+* the same force reading, bit for bit, ``stuck_samples`` times in a row while the self-test
+  found noise: the sensor is stuck and the force is unknown;
+* an encoder reading that moves more in one sample than the stage can (``encoder_jump_mm``);
+* a sample period beyond ``overrun_factor`` Ts (the sample is late); too many in a window, or
+  one gap beyond ``max_gap_s``, and the timing is lost.
+
+**Guarding** (:func:`guard_command`), after the controller: the command held at its limit
+(saturation); a command beyond breakaway that does not move the stage (stall).
+
+**Watching** the loop: the force above the trip level; contact lost; the force error out of
+the band the loop holds (the head moves faster than the loop can follow). The last two are
+handed to the procedure, which pauses or aborts by its own rule.
+
+**The safe states** and the one rule that chooses among them (:func:`safe_state_for`):
+
+* the drive does not move (stall) -> DISABLE: the command is 0 and the drive off; a USM holds
+  by friction when unpowered;
+* else, the force is unknown, or the tube is on the membrane -> RETRACT: back away at a
+  bounded speed, at least ``retract_distance_mm``, and on while contact remains. While the
+  force is known and the tube is in contact, the retract follows the DOB's head estimate, so
+  it backs away from the *membrane*, not from where the stage happened to be;
+* else -> HOLD: stay where the stage is.
+
+A safe state is never left by itself: re-arming is an explicit request, accepted only when no
+trip condition is present. RETRACT that does not finish in ``retract_timeout_s`` falls to
+DISABLE.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from headmotion.config import Config
+from headmotion.layout import field_names, packed
+
+# supervisor modes, in order of severity
+ARMED = 0
+HOLD = 1
+RETRACT = 2
+DISABLE = 3
+MODE_NAMES = ("ARMED", "HOLD", "RETRACT", "DISABLE")
+
+# operator requests (the runtime's command channel)
+REQUEST_NONE = 0
+REQUEST_HOLD = 1
+REQUEST_RETRACT = 2
+REQUEST_REARM = 3
+REQUEST_START = 4
+
+
+class AlarmBits(NamedTuple):
+    """One bit per alarm; the defaults are the bit indices, in the order of issue 7."""
+
+    force_nonfinite: int = 0
+    force_range: int = 1
+    force_outlier: int = 2
+    force_step: int = 3
+    force_stuck: int = 4
+    force_missing: int = 5
+    force_lost: int = 6
+    position_invalid: int = 7
+    encoder_jump: int = 8
+    position_lost: int = 9
+    overrun: int = 10
+    timing_lost: int = 11
+    saturation: int = 12
+    stall: int = 13
+    force_trip: int = 14
+    contact_lost: int = 15
+    motion_excess: int = 16
+    procedure_fault: int = 17
+    operator: int = 18
+    retract_timeout: int = 19
+
+
+ALARM_NAMES: tuple[str, ...] = tuple(name.replace("_", "-") for name in field_names(AlarmBits))
+ALARM = AlarmBits(*(1 << index for index in AlarmBits()))
+"""The alarm bit values (``ALARM.force_stuck`` is ``1 << 4``)."""
+
+FORCE_UNKNOWN = ALARM.force_step | ALARM.force_stuck | ALARM.force_lost
+"""Alarms after which the true force is unknown until re-arming."""
+DRIVE_FAULT = ALARM.stall
+TRIPS = (
+    FORCE_UNKNOWN
+    | ALARM.position_lost
+    | ALARM.encoder_jump
+    | ALARM.timing_lost
+    | ALARM.saturation
+    | DRIVE_FAULT
+    | ALARM.force_trip
+    | ALARM.procedure_fault
+    | ALARM.operator
+    | ALARM.retract_timeout
+)
+"""Alarms that end normal operation: the rule then chooses the safe state."""
+REJECTS = (
+    ALARM.force_nonfinite
+    | ALARM.force_range
+    | ALARM.force_outlier
+    | ALARM.force_missing
+    | ALARM.position_invalid
+    | ALARM.encoder_jump
+    | ALARM.overrun
+)
+"""Alarms whose sample is rejected: it never reaches the controller."""
+
+
+def alarm_names(bits: int) -> list[str]:
+    """The names of the alarms set in ``bits``."""
+    return [name for index, name in enumerate(ALARM_NAMES) if int(bits) >> index & 1]
+
+
+class SupervisorParams(NamedTuple):
+    """Parameter layout: field sizes."""
+
+    period: int = 1  # Ts, s
+    trip_force: int = 1
+    sensor_range: int = 1
+    innovation_sigmas: int = 1
+    innovation_floor: int = 1
+    stuck_samples: int = 1
+    max_missing: int = 1
+    encoder_jump: int = 1
+    overrun_period: int = 1  # s
+    max_gap: int = 1  # s
+    max_overruns: int = 1
+    overrun_window: int = 1  # samples
+    command_limit: int = 1
+    saturation_samples: int = 1
+    stall_voltage: int = 1
+    stall_samples: int = 1
+    stall_motion: int = 1
+    contact_min: int = 1
+    contact_lost_samples: int = 1
+    follow_band: int = 1
+    follow_samples: int = 1
+    retract_step: int = 1  # mm per sample
+    retract_distance: int = 1
+    retract_timeout: int = 1  # samples
+    travel_min: int = 1
+    initial_noise: int = 1  # noise assumed before the self-test has measured it, N
+
+
+class SupervisorState(NamedTuple):
+    """State layout: field sizes."""
+
+    mode: int = 1  # ARMED, HOLD, RETRACT or DISABLE
+    alarms: int = 1  # bits raised this sample
+    latched: int = 1  # bits raised since arming
+    cause: int = 1  # the alarm bits that tripped the safe state
+    force: int = 1  # last accepted force reading, tared, N
+    force_previous: int = 1  # the accepted reading before it
+    history: int = 1  # accepted readings behind the prediction (0, 1 or 2)
+    suspect: int = 1  # consecutive readings off the prediction
+    suspect_innovation: int = 1  # the first such reading's innovation, N
+    missing_force: int = 1  # consecutive rejected force readings
+    raw_previous: int = 1  # last raw force reading (stuck detection)
+    stuck_count: int = 1
+    position: int = 1  # last accepted (or re-anchored) encoder reading, mm
+    position_seen: int = 1  # whether `position` holds a reading yet
+    missing_position: int = 1
+    rebase: int = 1  # the encoder jumped: re-base the motion controller
+    overruns: int = 1  # overruns in the current window
+    window_left: int = 1  # samples left in the overrun window
+    saturated: int = 1
+    stall_count: int = 1
+    stall_anchor: int = 1
+    low_force: int = 1  # consecutive samples below contact_min
+    off_band: int = 1  # consecutive samples out of the follow band
+    tare: int = 1  # force zero from the self-test, N
+    noise: int = 1  # force noise from the self-test, N
+    stuck_armed: int = 1
+    hold_reference: int = 1
+    retract_reference: int = 1
+    retract_target: int = 1
+    retract_elapsed: int = 1
+    retract_started: int = 1
+    retract_estimate: int = 1  # d_hat when the retract last followed it
+    command: int = 1  # last command sent, V
+
+
+PARAMS, N_PARAMS = packed(SupervisorParams)
+STATE, N_STATE = packed(SupervisorState)
+
+
+@dataclass(frozen=True)
+class Supervisor:
+    """The supervisor's thresholds, from ``[supervisor]`` and the stage and sensor limits."""
+
+    config: Config
+
+    @classmethod
+    def from_config(cls, config: Config) -> Supervisor:
+        """The supervisor of ``config``."""
+        return cls(config)
+
+    def params(self) -> NDArray[np.float64]:
+        """The packed parameter vector."""
+        c = self.config
+        s, ts = c.supervisor, c.simulation.control_period_s
+        p = np.zeros(N_PARAMS)
+        values = {
+            "period": ts,
+            "trip_force": s.force_trip_n,
+            "sensor_range": s.sensor_range_n,
+            "innovation_sigmas": s.innovation_sigmas,
+            "innovation_floor": s.innovation_floor_n,
+            "stuck_samples": s.stuck_samples,
+            "max_missing": s.max_missing_samples,
+            "encoder_jump": s.encoder_jump_mm,
+            "overrun_period": s.overrun_factor * ts,
+            "max_gap": s.max_gap_s,
+            "max_overruns": s.max_overruns,
+            "overrun_window": round(s.overrun_window_s / ts),
+            "command_limit": c.stage.command_limit_v,
+            "saturation_samples": s.saturation_samples,
+            "stall_voltage": s.stall_voltage_v,
+            "stall_samples": s.stall_samples,
+            "stall_motion": s.stall_motion_mm,
+            "contact_min": s.contact_min_n,
+            "contact_lost_samples": s.contact_lost_samples,
+            "follow_band": s.follow_band_n,
+            "follow_samples": s.follow_samples,
+            "retract_step": s.retract_speed_mm_s * ts,
+            "retract_distance": s.retract_distance_mm,
+            "retract_timeout": round(s.retract_timeout_s / ts),
+            "travel_min": c.stage.travel_min_mm,
+            "initial_noise": c.procedure.noise_max_n,
+        }
+        for name, value in values.items():
+            p[getattr(PARAMS, name)] = value
+        return p
+
+    def initial_state(self) -> NDArray[np.float64]:
+        """Armed, with no history: the first readings are taken as they come."""
+        state = np.zeros(N_STATE)
+        state[STATE.mode] = ARMED
+        state[STATE.noise] = self.config.procedure.noise_max_n
+        state[STATE.raw_previous] = math.nan
+        return state
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def innovation_threshold(p: NDArray[np.float64], s: NDArray[np.float64], steps: int) -> float:
+    """How far a reading may lie from a ``steps``-ahead linear prediction, N.
+
+    The prediction ``F1 + steps (F1 - F0)`` from two noisy readings has the noise variance
+    ``(1 + (1 + steps)^2 + steps^2) sigma^2`` on top of the new reading's own.
+    """
+    factor = math.sqrt(1.0 + (1.0 + steps) ** 2 + steps * steps)
+    return max(p[PARAMS.innovation_floor], p[PARAMS.innovation_sigmas] * s[STATE.noise] * factor)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def screen_force(
+    p: NDArray[np.float64], s: NDArray[np.float64], reading: float, valid: bool
+) -> int:
+    """Screen one force reading; updates the history. Returns the alarm bits raised."""
+    alarms = 0
+    accepted = False
+    if not valid:
+        alarms |= ALARM.force_missing
+    elif not math.isfinite(reading):
+        alarms |= ALARM.force_nonfinite
+    elif abs(reading) > p[PARAMS.sensor_range]:
+        alarms |= ALARM.force_range
+    else:
+        if s[STATE.stuck_armed] != 0.0 and reading == s[STATE.raw_previous]:
+            s[STATE.stuck_count] += 1.0
+        else:
+            s[STATE.stuck_count] = 1.0
+        s[STATE.raw_previous] = reading
+        tared = reading - s[STATE.tare]
+        if s[STATE.stuck_count] >= p[PARAMS.stuck_samples]:
+            alarms |= ALARM.force_stuck
+        elif s[STATE.history] >= 2.0:
+            steps = int(s[STATE.suspect]) + 1
+            slope = s[STATE.force] - s[STATE.force_previous]
+            innovation = tared - (s[STATE.force] + steps * slope)
+            if steps == 1:
+                off = abs(innovation) > innovation_threshold(p, s, 1)
+            else:  # still off the same prediction, the same way, by half the first jump
+                first = s[STATE.suspect_innovation]
+                off = innovation * first > 0.0 and abs(innovation) > 0.5 * abs(first)
+            if off:
+                if steps == 1:
+                    s[STATE.suspect_innovation] = innovation
+                    alarms |= ALARM.force_outlier
+                else:
+                    alarms |= ALARM.force_step
+                s[STATE.suspect] = steps
+            else:
+                accepted = True
+        else:
+            accepted = True
+        if accepted:
+            s[STATE.suspect] = 0.0
+            s[STATE.force_previous] = s[STATE.force]
+            s[STATE.force] = tared
+            s[STATE.history] = min(s[STATE.history] + 1.0, 2.0)
+    if accepted:
+        s[STATE.missing_force] = 0.0
+    else:
+        s[STATE.missing_force] += 1.0
+        if s[STATE.missing_force] > p[PARAMS.max_missing]:
+            alarms |= ALARM.force_lost
+    return alarms
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def screen_position(
+    p: NDArray[np.float64], s: NDArray[np.float64], reading: float, valid: bool
+) -> int:
+    """Screen one encoder reading; a jump re-anchors the history. Returns the alarm bits."""
+    alarms = 0
+    accepted = False
+    if not valid or not math.isfinite(reading):
+        alarms |= ALARM.position_invalid
+    elif (
+        s[STATE.position_seen] != 0.0 and abs(reading - s[STATE.position]) > p[PARAMS.encoder_jump]
+    ):
+        # the stage cannot move that far in one sample: the reading is rejected, and the next
+        # ones are judged against it, so a lasting offset is caught once, not forever
+        alarms |= ALARM.encoder_jump
+        s[STATE.position] = reading
+        s[STATE.rebase] = 1.0
+    else:
+        accepted = True
+        s[STATE.position] = reading
+        s[STATE.position_seen] = 1.0
+    if accepted:
+        s[STATE.missing_position] = 0.0
+    else:
+        s[STATE.missing_position] += 1.0
+        if s[STATE.missing_position] > p[PARAMS.max_missing]:
+            alarms |= ALARM.position_lost
+    return alarms
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def screen_timing(p: NDArray[np.float64], s: NDArray[np.float64], period: float) -> int:
+    """Check the time since the previous sample. Returns the alarm bits raised."""
+    alarms = 0
+    if s[STATE.window_left] > 0.0:
+        s[STATE.window_left] -= 1.0
+    else:
+        s[STATE.overruns] = 0.0
+    if not period <= p[PARAMS.overrun_period]:  # NaN counts as late
+        alarms |= ALARM.overrun
+        if s[STATE.overruns] == 0.0:
+            s[STATE.window_left] = p[PARAMS.overrun_window]
+        s[STATE.overruns] += 1.0
+        if s[STATE.overruns] >= p[PARAMS.max_overruns] or not period <= p[PARAMS.max_gap]:
+            alarms |= ALARM.timing_lost
+    return alarms
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def watch_loop(
+    p: NDArray[np.float64], s: NDArray[np.float64], setpoint: float, compensating: bool
+) -> int:
+    """Force trip, contact lost and the loop not following the head. Returns the alarm bits."""
+    alarms = 0
+    force = s[STATE.force]
+    if force > p[PARAMS.trip_force]:
+        alarms |= ALARM.force_trip
+    if compensating:
+        s[STATE.low_force] = s[STATE.low_force] + 1.0 if force < p[PARAMS.contact_min] else 0.0
+        if s[STATE.low_force] >= p[PARAMS.contact_lost_samples]:
+            alarms |= ALARM.contact_lost
+        off = abs(force - setpoint) > p[PARAMS.follow_band]
+        s[STATE.off_band] = s[STATE.off_band] + 1.0 if off else 0.0
+        if s[STATE.off_band] >= p[PARAMS.follow_samples]:
+            alarms |= ALARM.motion_excess
+    else:
+        s[STATE.low_force] = 0.0
+        s[STATE.off_band] = 0.0
+    return alarms
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def guard_command(p: NDArray[np.float64], s: NDArray[np.float64], command: float) -> int:
+    """Saturation and stall, for the command about to be sent. Returns the alarm bits raised."""
+    alarms = 0
+    magnitude = abs(command)
+    s[STATE.saturated] = s[STATE.saturated] + 1.0 if magnitude >= p[PARAMS.command_limit] else 0.0
+    if s[STATE.saturated] >= p[PARAMS.saturation_samples]:
+        alarms |= ALARM.saturation
+    if magnitude > p[PARAMS.stall_voltage]:
+        if (
+            s[STATE.stall_count] == 0.0
+            or abs(s[STATE.position] - s[STATE.stall_anchor]) > p[PARAMS.stall_motion]
+        ):
+            s[STATE.stall_anchor] = s[STATE.position]
+            s[STATE.stall_count] = 1.0
+        else:
+            s[STATE.stall_count] += 1.0
+            if s[STATE.stall_count] >= p[PARAMS.stall_samples]:
+                alarms |= ALARM.stall
+    else:
+        s[STATE.stall_count] = 0.0
+    s[STATE.command] = command
+    return alarms
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def safe_state_for(latched: int, in_contact: bool) -> int:
+    """The one rule: DISABLE if the drive cannot move; else RETRACT if the true force is
+    unknown or the tube is on the membrane; else HOLD."""
+    if latched & DRIVE_FAULT:
+        return DISABLE
+    if latched & FORCE_UNKNOWN or in_contact:
+        return RETRACT
+    return HOLD
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def force_known(s: NDArray[np.float64]) -> bool:
+    """Whether the supervisor still trusts the force reading."""
+    return not int(s[STATE.latched]) & FORCE_UNKNOWN
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def enter_safe_state(s: NDArray[np.float64], mode: int, cause: int) -> None:
+    """Move to ``mode`` if it is more severe than the present one; starts a fresh retract."""
+    if mode <= s[STATE.mode]:
+        return
+    s[STATE.mode] = mode
+    s[STATE.cause] = int(s[STATE.cause]) | cause
+    s[STATE.hold_reference] = s[STATE.position]
+    s[STATE.retract_started] = 0.0
+    s[STATE.retract_elapsed] = 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def retract_reference(
+    p: NDArray[np.float64], s: NDArray[np.float64], estimate: float, follow: bool
+) -> float:
+    """Advance RETRACT's position reference by one sample and return it (mm).
+
+    It starts at the stage position and backs away at the bounded speed. While ``follow``
+    (the force is known and the tube still in contact) it also moves with the DOB's head
+    estimate, so it backs away from the membrane even as the head comes toward the device.
+    Its target is ``retract_distance`` behind the start, pushed further back while contact
+    remains, never beyond the travel.
+    """
+    if s[STATE.retract_started] == 0.0:
+        s[STATE.retract_started] = 1.0
+        s[STATE.retract_reference] = s[STATE.position]
+        s[STATE.retract_target] = s[STATE.position] - p[PARAMS.retract_distance]
+        s[STATE.retract_estimate] = estimate
+    reference = s[STATE.retract_reference]
+    target = s[STATE.retract_target]
+    if follow:
+        shift = estimate - s[STATE.retract_estimate]
+        reference += shift
+        target += shift
+        if reference - p[PARAMS.retract_step] < target + p[PARAMS.retract_step]:
+            target = reference - p[PARAMS.retract_distance]  # still touching: go on back
+    s[STATE.retract_estimate] = estimate
+    target = max(target, p[PARAMS.travel_min])
+    reference = max(reference - p[PARAMS.retract_step], target)
+    s[STATE.retract_reference] = reference
+    s[STATE.retract_target] = target
+    s[STATE.retract_elapsed] += 1.0
+    return reference
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def retract_timed_out(p: NDArray[np.float64], s: NDArray[np.float64], in_contact: bool) -> bool:
+    """RETRACT has run its time and the tube is still on the membrane or short of its target."""
+    unfinished = in_contact or s[STATE.retract_reference] > s[STATE.retract_target]
+    return unfinished and s[STATE.retract_elapsed] >= p[PARAMS.retract_timeout]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def apply_self_test(s: NDArray[np.float64], force_zero: float, noise: float) -> None:
+    """Take the self-test's force zero (tare) and noise; arm stuck detection if there is noise.
+
+    The accepted history is shifted by the new tare, so the innovation stays continuous.
+    """
+    shift = force_zero - s[STATE.tare]
+    s[STATE.tare] = force_zero
+    s[STATE.force] -= shift
+    s[STATE.force_previous] -= shift
+    s[STATE.noise] = noise
+    s[STATE.stuck_armed] = 1.0 if noise > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def rearm(s: NDArray[np.float64], blocking: int) -> bool:
+    """Return to ARMED on an explicit request, unless a trip condition is present now."""
+    if s[STATE.mode] == ARMED or blocking & TRIPS:
+        return False
+    s[STATE.mode] = ARMED
+    s[STATE.latched] = 0.0
+    s[STATE.cause] = 0.0
+    s[STATE.suspect] = 0.0
+    s[STATE.history] = 0.0
+    s[STATE.saturated] = 0.0
+    s[STATE.stall_count] = 0.0
+    s[STATE.overruns] = 0.0
+    return True
+
+
+DETECTED_BY: dict[str, int] = {
+    "nan": ALARM.force_nonfinite,
+    "inf": ALARM.force_nonfinite,
+    "spike": ALARM.force_outlier | ALARM.force_step | ALARM.force_range,
+    "stuck": ALARM.force_stuck,
+    "dropout": ALARM.force_missing,
+    "encoder-jump": ALARM.encoder_jump,
+    "overrun": ALARM.overrun,
+    "stall": ALARM.stall,
+    "force-bias": ALARM.force_outlier | ALARM.force_step | ALARM.force_range,
+    "startle": ALARM.motion_excess | ALARM.force_trip | ALARM.contact_lost,
+}
+"""The alarms that count as detecting each fault kind of :mod:`headmotion.plant.faults`."""
