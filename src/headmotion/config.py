@@ -141,6 +141,13 @@ class StageConfig(Section):
         return self
 
     @property
+    def top_speed_mm_s(self) -> float:
+        """The speed at full command, friction neglected: ``command_limit * gain / pole``."""
+        if self.pole_rad_s <= 0.0:
+            return math.inf
+        return self.command_limit_v * self.gain_mm_per_v_s2 / self.pole_rad_s
+
+    @property
     def has_friction(self) -> bool:
         """Whether any friction term is non-zero."""
         return (
@@ -602,8 +609,31 @@ class SupervisorConfig(Section):
     force_trip_n: float = param(
         0.32, "N", "assumption A15", "measured force that trips RETRACT", gt=0.0
     )
+    force_trip_horizon_s: float = param(
+        0.05,
+        "s",
+        "assumption A15",
+        "the trip compares the force extrapolated this far ahead along its rate",
+        ge=0.0,
+    )
+    force_rate_filter_s: float = param(
+        0.01, "s", "assumption A15", "time constant of the force-rate low-pass", gt=0.0
+    )
     sensor_range_n: float = param(
         2.0, "N", "assumption A6", "force-sensor range: readings beyond +-range are invalid", gt=0
+    )
+    nominal_noise_n: float = param(
+        0.001,
+        "N",
+        "assumption A16",
+        "the force sensor's specified noise, the innovation scale until the self-test",
+        gt=0.0,
+    )
+    stuck_detection: bool = param(
+        True,
+        "-",
+        "assumption A16",
+        "identical readings mean a stuck sensor (off only for a noise-free ideal sensor)",
     )
     innovation_sigmas: float = param(
         8.0,
@@ -614,6 +644,13 @@ class SupervisorConfig(Section):
     )
     innovation_floor_n: float = param(
         0.008, "N", "assumption A16", "least force innovation threshold", gt=0.0
+    )
+    separation_speed_mm_s: float = param(
+        0.5,
+        "mm/s",
+        "assumption A16",
+        "backing-away speed above which a fall of the force to zero is taken as separation",
+        gt=0.0,
     )
     stuck_samples: int = param(
         25, "samples", "assumption A16", "identical force readings that mean a stuck sensor", ge=2
@@ -648,7 +685,7 @@ class SupervisorConfig(Section):
         200, "samples", "assumption A17", "samples at the command limit that trip", ge=1
     )
     stall_voltage_v: float = param(
-        1.5,
+        1.0,
         "V",
         "assumption A17",
         "command beyond breakaway (A3) that must move a healthy stage",
@@ -677,10 +714,10 @@ class SupervisorConfig(Section):
         20, "samples", "assumption A14", "samples beyond the band that raise the alarm", ge=1
     )
     retract_speed_mm_s: float = param(
-        10.0, "mm/s", "assumption A18", "bounded speed of RETRACT", gt=0.0
+        30.0, "mm/s", "assumption A18", "bounded speed of RETRACT", gt=0.0
     )
     retract_distance_mm: float = param(
-        1.5, "mm", "assumption A18", "least distance RETRACT moves back from where it began", gt=0
+        5.0, "mm", "assumption A18", "least distance RETRACT moves back from where it began", gt=0
     )
     retract_timeout_s: float = param(
         2.0, "s", "assumption A18", "RETRACT not complete by then falls to DISABLE", gt=0.0
@@ -743,7 +780,7 @@ class FaultCampaignConfig(Section):
         [2.0, 50.0], "ms", "assumption A19", "how late one controller sample is"
     )
     stall_s: list[float] = param(
-        [0.2, 5.0], "s", "assumption A19", "how long the stage does not respond"
+        [0.1, 1.0], "s", "assumption A19", "how long the stage does not respond"
     )
     force_bias_n: list[float] = param(
         [0.03, 0.3], "N", "assumption A19", "lasting step bias of the force reading"
@@ -754,6 +791,14 @@ class FaultCampaignConfig(Section):
     startle_rise_s: list[float] = param(
         [0.1, 0.3], "s", "issue 7", "time a startle takes (a smooth step)"
     )
+    startle_speed_fraction: float = param(
+        0.8,
+        "-",
+        "assumption A19",
+        "the campaign draws startles whose peak speed pi A / (2 T) is at most this fraction "
+        "of the stage's top speed",
+        gt=0.0,
+    )
     detection_budget_samples: dict[str, int] = param(
         {
             "nan": 0,
@@ -763,7 +808,7 @@ class FaultCampaignConfig(Section):
             "dropout": 0,
             "encoder-jump": 0,
             "overrun": 0,
-            "stall": 1000,
+            "stall": 60,
             "force-bias": 0,
             "startle": 300,
         },
@@ -858,6 +903,7 @@ _IDEAL: dict[str, Any] = {
     "membrane": {"stiffness_ratio": 1.0, "damping_scale": 1.0, "one_sided": False},
     "force_sensor": {"noise_std_n": 0.0, "resolution_n": 0.0, "bias_n": 0.0},
     "encoder": {"resolution_mm": 0.0, "noise_std_mm": 0.0},
+    "supervisor": {"stuck_detection": False},
     "motion_controller": {"friction_compensation": False, "sliding_mode": False},
 }
 

@@ -137,7 +137,7 @@ def default_magnitude(config: Config, kind: str) -> float:
 
 
 def parse_fault(spec: str, config: Config, end_s: float | None = None) -> Fault:
-    """Parse ``KIND@TIME_S[:MAGNITUDE]``.
+    """Parse ``KIND@TIME_S[:MAGNITUDE]``, or ``startle@TIME_S[:MAGNITUDE[:RISE_S]]``.
 
     Raises
     ------
@@ -154,6 +154,9 @@ def parse_fault(spec: str, config: Config, end_s: float | None = None) -> Fault:
             f"--fault {spec!r}: unknown kind {kind!r} (allowed: {', '.join(FAULT_KINDS)})"
         )
     time_text, colon, magnitude_text = rest.partition(":")
+    magnitude_text, rise_colon, rise_text = magnitude_text.partition(":")
+    if rise_colon and kind != "startle":
+        raise UserError(f"--fault {spec!r}: only a startle takes a fourth field (RISE_S)")
     time_s = _number(spec, "TIME_S", time_text)
     if time_s < 0.0:
         raise UserError(f"--fault {spec!r}: TIME_S = {time_text} must be >= 0")
@@ -169,6 +172,10 @@ def parse_fault(spec: str, config: Config, end_s: float | None = None) -> Fault:
     else:
         magnitude = default_magnitude(config, kind)
     rise = sum(config.faults.startle_rise_s) / 2.0 if kind == "startle" else 0.0
+    if rise_colon:
+        rise = _number(spec, "RISE_S", rise_text)
+        if rise <= 0.0:
+            raise UserError(f"--fault {spec!r}: RISE_S = {rise_text} must be positive")
     return Fault(kind, time_s, magnitude, rise)
 
 

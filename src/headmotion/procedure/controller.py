@@ -88,8 +88,7 @@ def check_procedure_config(config: Config) -> None:
             f"config: procedure.contact_force_min_n = {procedure.contact_force_min_n} N must be "
             f"below force_controller.desired_force_n = {desired} N"
         )
-    stage = config.stage
-    top_speed = stage.command_limit_v * stage.gain_mm_per_v_s2 / max(stage.pole_rad_s, 1e-12)
+    top_speed = config.stage.top_speed_mm_s
     speeds = {
         "procedure.approach_speed_mm_s": procedure.approach_speed_mm_s,
         "procedure.insertion_speed_mm_s": procedure.insertion_speed_mm_s,

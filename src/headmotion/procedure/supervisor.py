@@ -12,10 +12,14 @@ It sits between the sensors and the controller, and between the controller and t
   under 2 uN, far below the sensor noise. A reading more than ``innovation_sigmas`` noise
   levels (from the self-test) off the prediction is an *outlier* (a spike) and is rejected; if
   the next reading is still off the same prediction, the force has *stepped* (a bias, a broken
-  bridge), and the force is unknown. The same test seen from the DOB: d_hat = Q(x - P_fn^-1 F)
+  bridge), and the force is unknown. One step is physical: when the tube leaves the membrane
+  faster than the viscoelastic membrane follows, the force falls to zero at once; a fall into
+  the zero band while the encoder shows the stage backing away faster than
+  ``separation_speed_mm_s`` is taken as that separation. The same test seen from the DOB: d_hat = Q(x - P_fn^-1 F)
   would have to move faster than any head can.
-* the same force reading, bit for bit, ``stuck_samples`` times in a row while the self-test
-  found noise: the sensor is stuck and the force is unknown;
+* the same force reading, bit for bit, ``stuck_samples`` times in a row: a live sensor dithers
+  by at least one count, so the sensor is stuck and the force is unknown (``stuck_detection``
+  is off only for an ideal, noise-free sensor);
 * an encoder reading that moves more in one sample than the stage can (``encoder_jump_mm``);
 * a sample period beyond ``overrun_factor`` Ts (the sample is late); too many in a window, or
   one gap beyond ``max_gap_s``, and the timing is lost.
@@ -23,23 +27,26 @@ It sits between the sensors and the controller, and between the controller and t
 **Guarding** (:func:`guard_command`), after the controller: the command held at its limit
 (saturation); a command beyond breakaway that does not move the stage (stall).
 
-**Watching** the loop: the force above the trip level; contact lost; the force error out of
+**Watching** the loop: the force, extrapolated ``force_trip_horizon_s`` ahead along its
+low-passed rate, above the trip level; contact lost; the force error out of
 the band the loop holds (the head moves faster than the loop can follow). The last two are
 handed to the procedure, which pauses or aborts by its own rule.
 
 **The safe states** and the one rule that chooses among them (:func:`safe_state_for`):
 
-* the drive does not move (stall) -> DISABLE: the command is 0 and the drive off; a USM holds
-  by friction when unpowered;
-* else, the force is unknown, or the tube is on the membrane -> RETRACT: back away at a
+* the encoder is lost -> DISABLE: without a position nothing can be controlled;
+* else, the true force is unknown, or the tube is on the membrane -> RETRACT: back away at a
   bounded speed, at least ``retract_distance_mm``, and on while contact remains. While the
   force is known and the tube is in contact, the retract follows the DOB's head estimate, so
   it backs away from the *membrane*, not from where the stage happened to be;
+* else, the drive has failed (a stall) -> DISABLE: the command is 0 and the drive off; a USM
+  holds by friction when unpowered;
 * else -> HOLD: stay where the stage is.
 
 A safe state is never left by itself: re-arming is an explicit request, accepted only when no
-trip condition is present. RETRACT that does not finish in ``retract_timeout_s`` falls to
-DISABLE.
+trip condition is present. A RETRACT that does not reach its target in ``retract_timeout_s``
+falls to DISABLE, unless the force is known and the tube still on the membrane: then it goes
+on trying, since an unpowered drive cannot get away from a head that moves.
 """
 
 from __future__ import annotations
@@ -160,7 +167,10 @@ class SupervisorParams(NamedTuple):
     retract_distance: int = 1
     retract_timeout: int = 1  # samples
     travel_min: int = 1
-    initial_noise: int = 1  # noise assumed before the self-test has measured it, N
+    stuck_detection: int = 1
+    separation_speed: int = 1  # mm/s
+    trip_horizon: int = 1  # s
+    rate_filter: int = 1  # pole of the force-rate low-pass, per sample
 
 
 class SupervisorState(NamedTuple):
@@ -172,6 +182,7 @@ class SupervisorState(NamedTuple):
     cause: int = 1  # the alarm bits that tripped the safe state
     force: int = 1  # last accepted force reading, tared, N
     force_previous: int = 1  # the accepted reading before it
+    force_rate: int = 1  # low-passed rate of the accepted readings, N/s
     history: int = 1  # accepted readings behind the prediction (0, 1 or 2)
     suspect: int = 1  # consecutive readings off the prediction
     suspect_innovation: int = 1  # the first such reading's innovation, N
@@ -179,6 +190,7 @@ class SupervisorState(NamedTuple):
     raw_previous: int = 1  # last raw force reading (stuck detection)
     stuck_count: int = 1
     position: int = 1  # last accepted (or re-anchored) encoder reading, mm
+    position_previous: int = 1  # the one before it, mm
     position_seen: int = 1  # whether `position` holds a reading yet
     missing_position: int = 1
     rebase: int = 1  # the encoder jumped: re-base the motion controller
@@ -191,7 +203,6 @@ class SupervisorState(NamedTuple):
     off_band: int = 1  # consecutive samples out of the follow band
     tare: int = 1  # force zero from the self-test, N
     noise: int = 1  # force noise from the self-test, N
-    stuck_armed: int = 1
     hold_reference: int = 1
     retract_reference: int = 1
     retract_target: int = 1
@@ -247,7 +258,10 @@ class Supervisor:
             "retract_distance": s.retract_distance_mm,
             "retract_timeout": round(s.retract_timeout_s / ts),
             "travel_min": c.stage.travel_min_mm,
-            "initial_noise": c.procedure.noise_max_n,
+            "stuck_detection": 1.0 if s.stuck_detection else 0.0,
+            "separation_speed": s.separation_speed_mm_s,
+            "trip_horizon": s.force_trip_horizon_s,
+            "rate_filter": math.exp(-ts / s.force_rate_filter_s),
         }
         for name, value in values.items():
             p[getattr(PARAMS, name)] = value
@@ -257,7 +271,7 @@ class Supervisor:
         """Armed, with no history: the first readings are taken as they come."""
         state = np.zeros(N_STATE)
         state[STATE.mode] = ARMED
-        state[STATE.noise] = self.config.procedure.noise_max_n
+        state[STATE.noise] = self.config.supervisor.nominal_noise_n
         state[STATE.raw_previous] = math.nan
         return state
 
@@ -287,7 +301,7 @@ def screen_force(
     elif abs(reading) > p[PARAMS.sensor_range]:
         alarms |= ALARM.force_range
     else:
-        if s[STATE.stuck_armed] != 0.0 and reading == s[STATE.raw_previous]:
+        if p[PARAMS.stuck_detection] != 0.0 and reading == s[STATE.raw_previous]:
             s[STATE.stuck_count] += 1.0
         else:
             s[STATE.stuck_count] = 1.0
@@ -299,11 +313,18 @@ def screen_force(
             steps = int(s[STATE.suspect]) + 1
             slope = s[STATE.force] - s[STATE.force_previous]
             innovation = tared - (s[STATE.force] + steps * slope)
+            zero_band = innovation_threshold(p, s, 1)
             if steps == 1:
-                off = abs(innovation) > innovation_threshold(p, s, 1)
+                off = abs(innovation) > zero_band
             else:  # still off the same prediction, the same way, by half the first jump
                 first = s[STATE.suspect_innovation]
                 off = innovation * first > 0.0 and abs(innovation) > 0.5 * abs(first)
+            velocity = (s[STATE.position] - s[STATE.position_previous]) / p[PARAMS.period]
+            if off and abs(tared) <= zero_band and velocity <= -p[PARAMS.separation_speed]:
+                # the tube left the membrane: a viscoelastic membrane lags a fast withdrawal,
+                # so the force falls to zero at once; the slope before it means nothing now
+                off = False
+                s[STATE.history] = 0.0
             if off:
                 if steps == 1:
                     s[STATE.suspect_innovation] = innovation
@@ -317,6 +338,12 @@ def screen_force(
             accepted = True
         if accepted:
             s[STATE.suspect] = 0.0
+            if s[STATE.history] >= 1.0:
+                rate = (tared - s[STATE.force]) / p[PARAMS.period]
+                pole = p[PARAMS.rate_filter]
+                s[STATE.force_rate] = pole * s[STATE.force_rate] + (1.0 - pole) * rate
+            else:
+                s[STATE.force_rate] = 0.0
             s[STATE.force_previous] = s[STATE.force]
             s[STATE.force] = tared
             s[STATE.history] = min(s[STATE.history] + 1.0, 2.0)
@@ -345,9 +372,11 @@ def screen_position(
         # ones are judged against it, so a lasting offset is caught once, not forever
         alarms |= ALARM.encoder_jump
         s[STATE.position] = reading
+        s[STATE.position_previous] = reading
         s[STATE.rebase] = 1.0
     else:
         accepted = True
+        s[STATE.position_previous] = s[STATE.position] if s[STATE.position_seen] else reading
         s[STATE.position] = reading
         s[STATE.position_seen] = 1.0
     if accepted:
@@ -384,7 +413,10 @@ def watch_loop(
     """Force trip, contact lost and the loop not following the head. Returns the alarm bits."""
     alarms = 0
     force = s[STATE.force]
-    if force > p[PARAMS.trip_force]:
+    # trip on the force where it is heading: a startle toward the device raises the force
+    # faster than a trip on its present value could leave time to back away
+    heading = force + max(s[STATE.force_rate], 0.0) * p[PARAMS.trip_horizon]
+    if heading > p[PARAMS.trip_force]:
         alarms |= ALARM.force_trip
     if compensating:
         s[STATE.low_force] = s[STATE.low_force] + 1.0 if force < p[PARAMS.contact_min] else 0.0
@@ -427,12 +459,15 @@ def guard_command(p: NDArray[np.float64], s: NDArray[np.float64], command: float
 
 @njit(cache=True, inline="always", error_model="numpy")
 def safe_state_for(latched: int, in_contact: bool) -> int:
-    """The one rule: DISABLE if the drive cannot move; else RETRACT if the true force is
-    unknown or the tube is on the membrane; else HOLD."""
-    if latched & DRIVE_FAULT:
+    """The one rule: without the encoder nothing can be controlled, DISABLE; else RETRACT if
+    the true force is unknown or the tube is on the membrane; else DISABLE if the drive has
+    failed; else HOLD."""
+    if latched & ALARM.position_lost:
         return DISABLE
     if latched & FORCE_UNKNOWN or in_contact:
         return RETRACT
+    if latched & DRIVE_FAULT:
+        return DISABLE
     return HOLD
 
 
@@ -490,14 +525,21 @@ def retract_reference(
 
 @njit(cache=True, inline="always", error_model="numpy")
 def retract_timed_out(p: NDArray[np.float64], s: NDArray[np.float64], in_contact: bool) -> bool:
-    """RETRACT has run its time and the tube is still on the membrane or short of its target."""
-    unfinished = in_contact or s[STATE.retract_reference] > s[STATE.retract_target]
+    """RETRACT has run its time short of its target, and disabling is the better choice.
+
+    While the force is known and the tube is still on the membrane, RETRACT goes on trying
+    (a stalled drive may recover): an unpowered USM holds, so disabling it against a head
+    that moves would be worse.
+    """
+    if force_known(s) and in_contact:
+        return False
+    unfinished = s[STATE.retract_reference] > s[STATE.retract_target]
     return unfinished and s[STATE.retract_elapsed] >= p[PARAMS.retract_timeout]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def apply_self_test(s: NDArray[np.float64], force_zero: float, noise: float) -> None:
-    """Take the self-test's force zero (tare) and noise; arm stuck detection if there is noise.
+    """Take the self-test's force zero (tare) and noise (the innovation threshold's scale).
 
     The accepted history is shifted by the new tare, so the innovation stays continuous.
     """
@@ -506,7 +548,6 @@ def apply_self_test(s: NDArray[np.float64], force_zero: float, noise: float) -> 
     s[STATE.force] -= shift
     s[STATE.force_previous] -= shift
     s[STATE.noise] = noise
-    s[STATE.stuck_armed] = 1.0 if noise > 0.0 else 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -535,6 +576,11 @@ DETECTED_BY: dict[str, int] = {
     "overrun": ALARM.overrun,
     "stall": ALARM.stall,
     "force-bias": ALARM.force_outlier | ALARM.force_step | ALARM.force_range,
-    "startle": ALARM.motion_excess | ALARM.force_trip | ALARM.contact_lost,
+    # a startle away from the device separates the tube at once: the force steps to zero
+    "startle": ALARM.motion_excess
+    | ALARM.force_trip
+    | ALARM.contact_lost
+    | ALARM.force_outlier
+    | ALARM.force_step,
 }
 """The alarms that count as detecting each fault kind of :mod:`headmotion.plant.faults`."""

@@ -23,6 +23,7 @@ of its seed, so a batch equals its scenarios run one by one.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -94,7 +95,15 @@ class Summary(NamedTuple):
     first_engaged_step: int = 1
 
 
+class DetectionRow(NamedTuple):
+    """Per injected fault: field sizes."""
+
+    observable: int = 1  # first step at which the device could see the fault
+    detected: int = 1  # first step with an alarm that detects it
+
+
 RECORD, N_RECORD = packed(Record)
+DETECTION, N_DETECTION = packed(DetectionRow)
 RECORD_COLUMNS = field_names(Record)
 EVENT, N_EVENT = packed(Event)
 SUMMARY, N_SUMMARY = packed(Summary)
@@ -145,9 +154,10 @@ def run_procedure(
     """Run one procedure, in place, until it has ended and settled or ``max_steps``.
 
     The controller and plant vectors hold the initial state and are left at the final one.
-    ``summary`` (length ``N_SUMMARY``) receives the truth, ``detections`` (one per fault slot)
-    the first step an alarm of the slot's ``detect_masks`` bits was raised at or after its
-    start (``NOT_DETECTED`` if never), ``events`` (rows of ``N_EVENT``) the state changes and
+    ``summary`` (length ``N_SUMMARY``) receives the truth, ``detections`` (one row of
+    ``N_DETECTION`` per fault slot) the first step the device could see the fault and the
+    first step an alarm of the slot's ``detect_masks`` bits was raised at or after its start
+    (``NOT_DETECTED`` if never), ``events`` (rows of ``N_EVENT``) the state changes and
     new alarms, and ``record`` (rows of ``N_RECORD``, possibly none) every
     ``record_every``-th step.
     """
@@ -170,7 +180,11 @@ def run_procedure(
     loads = np.empty(n_sub)
     head_rotation(head_p, h, rotation)
     for i in range(detections.shape[0]):
-        detections[i] = NOT_DETECTED
+        detections[i, DETECTION.observable] = NOT_DETECTED
+        detections[i, DETECTION.detected] = NOT_DETECTED
+    stall_voltage = sp[sup.PARAMS.stall_voltage]
+    stall_window = int(sp[sup.PARAMS.stall_samples])
+    driven = np.zeros(detections.shape[0], dtype=np.int64)  # stalled and driven, in a row
 
     position = plant_s[kernel.STAGE_STATE + stage.X]
     velocity = plant_s[kernel.STAGE_STATE + stage.V]
@@ -213,7 +227,8 @@ def run_procedure(
         late = faults.late_steps(fault_p, k, ts)
         if late > 0 and k >= skip_until:
             skip_until = k + late
-        if k >= skip_until:
+        sampled = k >= skip_until
+        if sampled:
             period = (k - last_sample) * ts if last_sample >= 0 else ts
             last_sample = k
             command = controller_sample(
@@ -244,11 +259,29 @@ def run_procedure(
 
         step_now = int(ps[steps.STATE.step])
         mode_now = int(ss[sup.STATE.mode])
+        stalled = faults.stage_stalled(fault_p, k)
         for i in range(n_faults):
-            if detections[i] == NOT_DETECTED and alarms & int(detect_masks[i]):
-                start = fault_p[faults.SLOTS + i * faults.SLOT_SIZE + faults.SLOT.start]
-                if k >= start:
-                    detections[i] = k
+            slot = faults.SLOTS + i * faults.SLOT_SIZE
+            start = fault_p[slot + faults.SLOT.start]
+            if k < start:
+                continue
+            if detections[i, DETECTION.observable] == NOT_DETECTED:
+                kind = int(fault_p[slot + faults.SLOT.kind])
+                seen = True
+                seen_at = k
+                if kind == faults.STALL:
+                    # a stalled stage shows only once driven beyond breakaway as long as the
+                    # stall detector needs: shorter, it looks like stiction
+                    drive = abs(ss[sup.STATE.command])  # as guarded: before a trip zeroes it
+                    driven[i] = driven[i] + 1 if stalled and drive > stall_voltage else 0
+                    seen = driven[i] >= stall_window
+                    seen_at = k - stall_window + 1
+                elif kind == faults.OVERRUN:  # a late sample shows when it comes
+                    seen = sampled and k > start
+                if seen:
+                    detections[i, DETECTION.observable] = seen_at
+            if detections[i, DETECTION.detected] == NOT_DETECTED and alarms & int(detect_masks[i]):
+                detections[i, DETECTION.detected] = k
         new_alarms = alarms & ~previous_alarms
         if step_now != previous_step or mode_now != previous_mode or new_alarms:
             if n_events < events.shape[0]:
@@ -298,7 +331,6 @@ def run_procedure(
             settled = 0
 
         cutter.cutter_step(cutter_p, cutter_s, glue[GLUE.cutter_target])
-        stalled = faults.stage_stalled(fault_p, k)
         for j in range(n_sub):
             indentation_start = position - head
             if stalled:
@@ -473,18 +505,26 @@ class ProcedureEvent:
 
 @dataclass
 class Detection:
-    """When a fault was injected and when the supervisor first raised an alarm for it."""
+    """When a fault was injected, when the device could first see it, and when the supervisor
+    first raised an alarm for it. Latency counts from the first sample it could be seen."""
 
     fault: Fault
     injected_s: float
+    observable_s: float | None
     detected_s: float | None
     latency_samples: int | None
+
+    @property
+    def observable(self) -> bool:
+        """Whether the fault ever showed (a stall of a stage never driven does not)."""
+        return self.observable_s is not None
 
     def as_dict(self) -> dict[str, Any]:
         """The detection as ``headmotion procedure --json`` prints it."""
         return {
             "fault": self.fault.label,
             "injected_s": self.injected_s,
+            "observable_s": self.observable_s,
             "detected_s": self.detected_s,
             "latency_samples": self.latency_samples,
         }
@@ -545,14 +585,6 @@ class ProcedureResult:
         }
 
 
-def observable_step(fault: Fault, control_period_s: float) -> int:
-    """The first step at which the device can see a fault: a late sample only once it comes."""
-    start = round(fault.time_s / control_period_s)
-    if fault.kind == "overrun":
-        start += max(round(fault.magnitude * 0.001 / control_period_s), 0)
-    return start
-
-
 def interpret(
     config: Config,
     scenario: ProcedureScenario,
@@ -592,10 +624,13 @@ def interpret(
         spans[letter] = (start, stop)
     detection_list = []
     for i, fault in enumerate(scenario.faults):
-        step = detections[i]
+        seen, step = detections[i, DETECTION.observable], detections[i, DETECTION.detected]
+        observable = None if seen == NOT_DETECTED else float(seen) * ts
         detected = None if step == NOT_DETECTED else float(step) * ts
-        latency = None if step == NOT_DETECTED else int(step) - observable_step(fault, ts)
-        detection_list.append(Detection(fault, fault.time_s, detected, latency))
+        latency = None
+        if step != NOT_DETECTED:
+            latency = int(step) - (int(seen) if seen != NOT_DETECTED else int(step))
+        detection_list.append(Detection(fault, fault.time_s, observable, detected, latency))
 
     procedure = config.procedure
     done = procedure_state == "DONE"
@@ -680,7 +715,7 @@ def simulate_procedure(
     rows = (max_steps + record_every - 1) // record_every if record else 0
     timeseries = np.zeros((rows, N_RECORD))
     summary = np.zeros(N_SUMMARY)
-    detections = np.zeros(faults.MAX_FAULTS)
+    detections = np.zeros((faults.MAX_FAULTS, N_DETECTION))
     events = np.zeros((MAX_EVENTS, N_EVENT))
     c = scenario.controller
     run_procedure(
@@ -712,3 +747,76 @@ def simulate_procedure(
     )
     n_rows = (int(summary[SUMMARY.steps]) + record_every - 1) // record_every if record else 0
     return interpret(config, scenario, summary, detections, events, timeseries[:n_rows])
+
+
+def run_procedures(
+    config: Config,
+    scenarios: list[ProcedureScenario],
+    chunk_size: int = 64,
+    on_chunk: Callable[[int], None] | None = None,
+) -> list[ProcedureResult]:
+    """Run many procedures on all cores with :func:`run_procedure_batch`, chunk by chunk.
+
+    ``on_chunk`` is called with the number of procedures finished after each chunk (for a
+    progress bar). The results equal those of :func:`simulate_procedure` one by one.
+    """
+    max_steps, settle_steps = step_limits(config)
+    results: list[ProcedureResult] = []
+    for start in range(0, len(scenarios), chunk_size):
+        chunk = scenarios[start : start + chunk_size]
+        n = len(chunk)
+        width = max(len(s.head_samples) for s in chunk)
+
+        def stack(values: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+            return np.ascontiguousarray(np.stack(values))
+
+        heads = np.zeros((n, width))
+        for i, scenario in enumerate(chunk):
+            heads[i, : len(scenario.head_samples)] = scenario.head_samples
+        controller = {
+            name: stack([getattr(s.controller, name) for s in chunk])
+            for name in ControllerArrays.__dataclass_fields__
+        }
+        plant = {
+            name: stack([getattr(s, name) for s in chunk])
+            for name in ("plant_p", "plant_s", "cutter_p", "cutter_s", "head_p")
+        }
+        fault_arrays = {
+            name: stack([getattr(s, name) for s in chunk])
+            for name in ("fault_p", "fault_s", "detect_masks")
+        }
+        summary = np.zeros((n, N_SUMMARY))
+        detections = np.zeros((n, faults.MAX_FAULTS, N_DETECTION))
+        events = np.zeros((n, MAX_EVENTS, N_EVENT))
+        run_procedure_batch(
+            controller["cascade_p"],
+            controller["cascade_s"],
+            controller["supervisor_p"],
+            controller["supervisor_s"],
+            controller["procedure_p"],
+            controller["procedure_s"],
+            controller["glue"],
+            plant["plant_p"],
+            plant["plant_s"],
+            plant["cutter_p"],
+            plant["cutter_s"],
+            plant["head_p"],
+            heads,
+            fault_arrays["fault_p"],
+            fault_arrays["fault_s"],
+            fault_arrays["detect_masks"],
+            np.array([s.true_stiffness for s in chunk]),
+            np.array([s.seed for s in chunk], dtype=np.int64),
+            max_steps,
+            settle_steps,
+            summary,
+            detections,
+            events,
+        )
+        for i, scenario in enumerate(chunk):
+            for name in ControllerArrays.__dataclass_fields__:
+                setattr(scenario.controller, name, controller[name][i])
+            results.append(interpret(config, scenario, summary[i], detections[i], events[i]))
+        if on_chunk is not None:
+            on_chunk(len(results))
+    return results
