@@ -704,7 +704,7 @@ class SupervisorConfig(Section):
         20, "samples", "assumption A14", "samples below contact_min_n that mean contact lost", ge=1
     )
     follow_band_n: float = param(
-        0.03,
+        0.04,
         "N",
         "assumption A14",
         "|F - F_ref| beyond which the loop is not following the head",

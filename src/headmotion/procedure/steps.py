@@ -34,9 +34,11 @@ its present depth. A pause longer than ``pause_timeout_s``, or more than ``max_p
 aborts the procedure, and the supervisor retracts.
 
 **Success** (the paper's §2, after ref. [13]): during (c)-(d) the relative motion between the
-tube and the membrane and the contact force stay within thresholds. On the device the
-relative motion is estimated as ``x - d_hat`` against where the force reference puts the tube
-on the nominal membrane; the simulator also checks the truth (:mod:`headmotion.sim.procedure`).
+tube and the membrane and the contact force stay within thresholds. The relative motion is the
+tube's position on the membrane, ``x - d``, against where the procedure means it to be: where
+it was when (c) began, plus the insertion advance. The device estimates it from the force
+error through the nominal membrane, ``(F - F_ref) / P_fn(0)`` (``x - d_hat`` would carry the
+Q-filter's lag); the simulator also checks the truth (:mod:`headmotion.sim.procedure`).
 """
 
 from __future__ import annotations
@@ -114,6 +116,7 @@ REASONS = (
     "not finished within procedure.timeout_s",
     "the safety supervisor stopped the procedure",
 )
+"""Why a procedure ended, by reason code; a supervisor stop adds the alarms that caused it."""
 
 
 class ProcedureParams(NamedTuple):
@@ -436,7 +439,9 @@ def procedure_step(
             go(s, RELEASE)
     elif step == PAUSED:
         s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
-        if dwell_complete(p, s, force, p[PARAMS.resume_dwell]) and not pause_alarm:
+        if pause_alarm:  # the dwell counts only once the alarm has cleared
+            s[STATE.dwell] = 0.0
+        elif dwell_complete(p, s, force, p[PARAMS.resume_dwell]):
             phase = s[STATE.resume_phase]
             go(s, int(s[STATE.paused_from]))
             s[STATE.phase] = phase
@@ -458,7 +463,9 @@ def procedure_step(
 
     step = int(s[STATE.step])
     if engaged_step(step):
-        relative = (position - estimate) - s[STATE.setpoint] / p[PARAMS.stiffness]
+        # the tube's motion on the membrane, as the nominal membrane turns the force error
+        # into it; x - d_hat would carry the Q-filter's lag (50 um at 0.2 Hz, Table 1)
+        relative = (force - s[STATE.setpoint]) / p[PARAMS.stiffness]
         if (
             abs(relative) > p[PARAMS.relative_motion_max]
             or force < p[PARAMS.force_min]

@@ -66,7 +66,7 @@ class Record(NamedTuple):
     supervisor_state: int = 1
     alarms: int = 1
     accepted: int = 1
-    relative_motion_mm: int = 1  # (x - d) - F_ref / P_f(0): true, during (c)-(d); else 0
+    relative_motion_mm: int = 1  # true, during (c)-(d): (x - d) against (c)'s start + advance
 
 
 class Event(NamedTuple):
@@ -109,6 +109,8 @@ EVENT, N_EVENT = packed(Event)
 SUMMARY, N_SUMMARY = packed(Summary)
 MAX_EVENTS = 512
 NOT_DETECTED = -1.0
+NEVER = -2.0
+"""``observable`` of a fault that can no longer show."""
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -141,7 +143,6 @@ def run_procedure(
     fault_p: NDArray[np.float64],
     fault_s: NDArray[np.float64],
     detect_masks: NDArray[np.float64],
-    true_stiffness: float,
     seed: int,
     max_steps: int,
     settle_steps: int,
@@ -197,6 +198,7 @@ def run_procedure(
     engaged_max = 0.0
     engaged_min = math.inf
     engaged_relative = 0.0
+    engaged_indentation = 0.0
     engaged_lost = 0
     first_engaged = -1
     non_finite = 0
@@ -228,8 +230,11 @@ def run_procedure(
         if late > 0 and k >= skip_until:
             skip_until = k + late
         sampled = k >= skip_until
+        # before this sample: a step shows only against readings before it
+        history = ss[sup.STATE.history]
+        position_seen = ss[sup.STATE.position_seen] != 0.0
         if sampled:
-            period = (k - last_sample) * ts if last_sample >= 0 else ts
+            period = (k - last_sample) * ts  # the device's clock: one period before step 0
             last_sample = k
             command = controller_sample(
                 cp,
@@ -278,6 +283,16 @@ def run_procedure(
                     seen_at = k - stall_window + 1
                 elif kind == faults.OVERRUN:  # a late sample shows when it comes
                     seen = sampled and k > start
+                elif (
+                    kind == faults.SPIKE or kind == faults.FORCE_BIAS or kind == faults.ENCODER_JUMP
+                ):
+                    # a reading that steps shows against the readings before it, at the first
+                    # sample after the step; with none before, the offset is there from the
+                    # start and never shows as a step
+                    before = position_seen if kind == faults.ENCODER_JUMP else history >= 2.0
+                    seen = sampled and before
+                    if sampled and not before:
+                        detections[i, DETECTION.observable] = NEVER
                 if seen:
                     detections[i, DETECTION.observable] = seen_at
             if detections[i, DETECTION.detected] == NOT_DETECTED and alarms & int(detect_masks[i]):
@@ -296,9 +311,10 @@ def run_procedure(
         if steps.engaged_step(step_now) and mode_now == sup.ARMED:
             if first_engaged < 0:
                 first_engaged = k
+            if engaged == 0:
+                engaged_indentation = position - head
             engaged += 1
-            setpoint = ps[steps.STATE.setpoint]
-            relative = (position - head) - setpoint / true_stiffness
+            relative = (position - head) - engaged_indentation - ps[steps.STATE.offset]
             engaged_relative = max(engaged_relative, abs(relative))
             engaged_max = max(engaged_max, true_force)
             engaged_min = min(engaged_min, true_force)
@@ -377,7 +393,6 @@ def run_procedure_batch(
     fault_p: NDArray[np.float64],
     fault_s: NDArray[np.float64],
     detect_masks: NDArray[np.float64],
-    true_stiffness: NDArray[np.float64],
     seeds: NDArray[np.int64],
     max_steps: int,
     settle_steps: int,
@@ -405,7 +420,6 @@ def run_procedure_batch(
             fault_p[i],
             fault_s[i],
             detect_masks[i],
-            true_stiffness[i],
             seeds[i],
             max_steps,
             settle_steps,
@@ -431,7 +445,6 @@ class ProcedureScenario:
     fault_p: NDArray[np.float64]
     fault_s: NDArray[np.float64]
     detect_masks: NDArray[np.float64]
-    true_stiffness: float
     seed: int
     faults: tuple[Fault, ...]
 
@@ -477,7 +490,6 @@ class ProcedureScenario:
             fault_p=pack_faults(list(fault_list), ts),
             fault_s=np.zeros(faults.N_STATE),
             detect_masks=masks,
-            true_stiffness=membrane.dc_stiffness,
             seed=config.simulation.seed if seed is None else seed,
             faults=tuple(fault_list),
         )
@@ -625,11 +637,11 @@ def interpret(
     detection_list = []
     for i, fault in enumerate(scenario.faults):
         seen, step = detections[i, DETECTION.observable], detections[i, DETECTION.detected]
-        observable = None if seen == NOT_DETECTED else float(seen) * ts
+        observable = None if seen < 0.0 else float(seen) * ts
         detected = None if step == NOT_DETECTED else float(step) * ts
         latency = None
         if step != NOT_DETECTED:
-            latency = int(step) - (int(seen) if seen != NOT_DETECTED else int(step))
+            latency = int(step) - (int(seen) if seen >= 0.0 else int(step))
         detection_list.append(Detection(fault, fault.time_s, observable, detected, latency))
 
     procedure = config.procedure
@@ -641,7 +653,7 @@ def interpret(
     if not done:
         reason = steps.REASONS[int(ps[steps.STATE.reason])]
         if cause:
-            reason += f" ({', '.join(cause)})"
+            reason += f": {', '.join(cause)}"
         success = False
     elif not device_ok:
         reason = "the device's own success criteria were broken during (c)-(d)"
@@ -735,7 +747,6 @@ def simulate_procedure(
         scenario.fault_p,
         scenario.fault_s,
         scenario.detect_masks,
-        scenario.true_stiffness,
         scenario.seed,
         max_steps,
         settle_steps,
@@ -805,7 +816,6 @@ def run_procedures(
             fault_arrays["fault_p"],
             fault_arrays["fault_s"],
             fault_arrays["detect_masks"],
-            np.array([s.true_stiffness for s in chunk]),
             np.array([s.seed for s in chunk], dtype=np.int64),
             max_steps,
             settle_steps,

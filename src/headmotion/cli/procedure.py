@@ -1,0 +1,248 @@
+"""The procedure and its safety: ``procedure``, ``faults`` and ``success-rate``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from headmotion.cli.app import (
+    ConfigOption,
+    JsonOption,
+    PresetOption,
+    app,
+    progress_bar,
+    stdout_console,
+)
+from headmotion.config import Config, load_config
+from headmotion.control.cascade import Mode
+from headmotion.errors import UserError
+
+PROCEDURE_MODES = ("force", "force+dob")
+
+
+def compensation_mode(text: str) -> Mode:
+    """``--mode`` for a procedure: a mode that holds a contact force."""
+    if text not in PROCEDURE_MODES:
+        raise UserError(
+            f"--mode {text!r}: the procedure needs a compensation mode "
+            f"(allowed: {', '.join(PROCEDURE_MODES)})"
+        )
+    return Mode.parse(text)
+
+
+def count_option(option: str, text: str, low: int = 1) -> int:
+    """A whole number of at least ``low``."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise UserError(f"{option} {text!r}: not a whole number") from None
+    if value < low:
+        raise UserError(f"{option} {value}: must be at least {low}")
+    return value
+
+
+ModeOption = Annotated[
+    str, typer.Option("--mode", help="Compensation from the touch on: force or force+dob.")
+]
+HeadMotionOption = Annotated[
+    str | None,
+    typer.Option(
+        "--head-motion",
+        help="sine:FREQ_HZ:AMP_MM or a CSV file (default: procedure.head_motion).",
+    ),
+]
+
+
+def _procedure_outputs(settings: Config, result: Any, title: str, out: Path) -> list[Path]:
+    from headmotion.io import write_text, write_timeseries
+    from headmotion.report.figures import save_figure
+    from headmotion.report.procedure import procedure_figure
+    from headmotion.sim.procedure import RECORD_COLUMNS
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "procedure.json", out / "procedure.png", out / "timeseries.parquet"]
+    write_text(paths[0], json.dumps(result.summary(), indent=2) + "\n")
+    save_figure(procedure_figure(result, settings, title), paths[1])
+    write_timeseries(paths[2], RECORD_COLUMNS, result.timeseries)
+    return paths
+
+
+@app.command()
+def procedure(
+    mode: ModeOption = "force+dob",
+    head_motion: HeadMotionOption = None,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fault",
+            help="KIND@TIME_S[:MAGNITUDE], repeatable. KIND: nan, inf, spike, stuck, dropout, "
+            "encoder-jump, overrun, stall, force-bias, startle.",
+        ),
+    ] = None,
+    out: Annotated[Path, typer.Option("--out", help="Output directory.", file_okay=False)] = Path(
+        "procedure-out"
+    ),
+    preset: PresetOption = None,
+    config: ConfigOption = None,
+    json_output: JsonOption = False,
+) -> None:
+    """Simulate the whole procedure (a)-(e) under the safety supervisor, with faults."""
+    from headmotion.plant.faults import parse_fault
+    from headmotion.plant.head import parse_head_motion
+    from headmotion.procedure.controller import check_procedure_config
+    from headmotion.report.procedure import timeline_table
+    from headmotion.sim.procedure import simulate_procedure
+
+    selected = compensation_mode(mode)
+    settings = load_config(preset=preset, path=config)
+    check_procedure_config(settings)
+    motion = parse_head_motion(head_motion or settings.procedure.head_motion)
+    faults = [parse_fault(spec, settings, settings.procedure.timeout_s) for spec in fault or []]
+    with progress_bar() as progress:
+        progress.add_task(f"procedure, {selected.label}, {motion.label}", total=None)
+        result = simulate_procedure(settings, selected, motion, faults, record=True)
+    title = f"Procedure, {selected.label}, {motion.label}"
+    if faults:
+        title += ", faults " + " ".join(f.label for f in faults)
+    paths = _procedure_outputs(settings, result, title, out)
+    if json_output:
+        typer.echo(json.dumps(result.summary()))
+        return
+    console = stdout_console()
+    console.print(timeline_table(result))
+    for detection in result.detections:
+        seen = (
+            "never showed"
+            if not detection.observable
+            else (
+                f"detected at {detection.detected_s:.3f} s ({detection.latency_samples} samples)"
+                if detection.detected_s is not None
+                else "NOT DETECTED"
+            )
+        )
+        console.print(f"fault {detection.fault.label}: injected {detection.injected_s:g} s, {seen}")
+    verdict = "[green]SUCCESS[/green]" if result.success else "[red]FAILED[/red]"
+    console.print(
+        f"{verdict}: {result.reason}. Final state {result.final_state}; largest true force "
+        f"{result.max_true_force_n:.3f} N (limit {settings.supervisor.force_limit_n} N)."
+    )
+    console.print(f"Wrote {', '.join(str(p) for p in paths)}.")
+
+
+@app.command()
+def faults(
+    runs: Annotated[str, typer.Option("--runs", help="Number of procedures, one fault each.")],
+    seed: Annotated[str, typer.Option("--seed", help="Campaign seed.")] = "1",
+    mode: ModeOption = "force+dob",
+    head_motion: HeadMotionOption = None,
+    out: Annotated[Path, typer.Option("--out", help="Output directory.", file_okay=False)] = Path(
+        "faults-out"
+    ),
+    preset: PresetOption = None,
+    config: ConfigOption = None,
+    json_output: JsonOption = False,
+) -> None:
+    """The fault campaign: random faults in random steps, all cores, one row per run."""
+    from headmotion.experiments.faults import run_campaign
+    from headmotion.io import atomic_path, write_text
+    from headmotion.plant.head import parse_head_motion
+    from headmotion.procedure.controller import check_procedure_config
+    from headmotion.report.figures import save_figure
+    from headmotion.report.procedure import campaign_figure, campaign_markdown, campaign_table
+
+    n_runs = count_option("--runs", runs)
+    campaign_seed = count_option("--seed", seed, low=0)
+    selected = compensation_mode(mode)
+    settings = load_config(preset=preset, path=config)
+    check_procedure_config(settings)
+    motion = parse_head_motion(head_motion or settings.procedure.head_motion)
+    with progress_bar() as progress:
+        task = progress.add_task("fault campaign", total=2 * n_runs)
+
+        def advance(phase: str, done: int, total: int) -> None:
+            offset = 0 if phase == "baseline" else total
+            progress.update(task, completed=offset + done, description=f"fault campaign: {phase}")
+
+        result = run_campaign(settings, n_runs, campaign_seed, selected, motion, advance)
+    summary = result.summary()
+    out.mkdir(parents=True, exist_ok=True)
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    with atomic_path(out / "runs.parquet") as temporary:
+        pq.write_table(pa.table(result.rows()), temporary)
+    write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_text(out / "summary.md", campaign_markdown(summary))
+    save_figure(campaign_figure(summary, result.rows()), out / "faults.png")
+    if json_output:
+        typer.echo(json.dumps(summary))
+        return
+    console = stdout_console()
+    console.print(campaign_table(summary))
+    console.print(
+        f"non-finite commands in {summary['non_finite_commands']} runs, out-of-range in "
+        f"{summary['out_of_range_commands']}; the baseline (no fault) succeeded in "
+        f"{summary['baseline_successes']} of {summary['runs']} runs."
+    )
+    console.print(
+        f"Wrote {out / 'runs.parquet'}, {out / 'summary.json'}, {out / 'summary.md'} and "
+        f"{out / 'faults.png'}."
+    )
+
+
+@app.command("success-rate")
+def success_rate(
+    runs: Annotated[str, typer.Option("--runs", help="Procedures per case and mode.")] = "20",
+    seed: Annotated[str, typer.Option("--seed", help="Study seed.")] = "1",
+    out: Annotated[Path, typer.Option("--out", help="Output directory.", file_okay=False)] = Path(
+        "success-out"
+    ),
+    preset: PresetOption = None,
+    config: ConfigOption = None,
+    json_output: JsonOption = False,
+) -> None:
+    """Procedure success rate, force only against force + DOB, on sines and a startle."""
+    from headmotion.experiments.success import MODES, study_cases, study_markdown, success_study
+    from headmotion.io import write_text
+    from headmotion.procedure.controller import check_procedure_config
+
+    n_runs = count_option("--runs", runs)
+    study_seed = count_option("--seed", seed, low=0)
+    settings = load_config(preset=preset, path=config)
+    check_procedure_config(settings)
+    total = (len(study_cases(settings)) + 1) * len(MODES) * n_runs
+    with progress_bar() as progress:
+        task = progress.add_task("success-rate study", total=total)
+        results = success_study(
+            settings, n_runs, study_seed, lambda done, _: progress.update(task, completed=done)
+        )
+    document = {
+        "runs_per_case": n_runs,
+        "seed": study_seed,
+        "cases": [r.as_dict() for r in results],
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "success.json", json.dumps(document, indent=2) + "\n")
+    write_text(out / "success.md", study_markdown(results))
+    if json_output:
+        typer.echo(json.dumps(document))
+        return
+    table = Table(title=f"Procedure success rate, {n_runs} runs per case", title_justify="left")
+    for column in ("case", "mode", "success", "95% CI", "most common failure"):
+        table.add_column(column)
+    for r in results:
+        failure = next(iter(r.reasons), "-")
+        table.add_row(
+            r.case,
+            r.mode,
+            f"{r.successes}/{r.runs}",
+            f"{100 * r.low:.0f}-{100 * r.high:.0f}%",
+            failure,
+        )
+    console = stdout_console()
+    console.print(table)
+    console.print(f"Wrote {out / 'success.json'} and {out / 'success.md'}.")
