@@ -68,7 +68,7 @@ def test_the_steps_run_in_order(baseline) -> None:
 
 def test_the_insertion_reaches_the_planned_force(config, baseline) -> None:
     t = baseline.column("t_s")
-    start, end = baseline.step_times["d"]
+    _, end = baseline.step_times["d"]
     during = (t > end - 0.05) & (t < end)
     planned = config.force_controller.desired_force_n + (35.87 / 19.0) * 0.1
     assert baseline.column("force_reference_n")[during] == pytest.approx(planned)

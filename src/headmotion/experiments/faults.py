@@ -34,7 +34,12 @@ from headmotion.control.cascade import Mode
 from headmotion.plant.faults import COUNT_KINDS, SIGNED_KINDS, Fault
 from headmotion.plant.head import HeadMotion, Multisine, parse_head_motion
 from headmotion.procedure import steps
-from headmotion.sim.procedure import ProcedureResult, ProcedureScenario, run_procedures
+from headmotion.sim.procedure import (
+    ProcedureEvent,
+    ProcedureResult,
+    ProcedureScenario,
+    run_procedures,
+)
 
 STEP_STATES = {
     "a": ("STANDOFF", "SELF_TEST_FORCE", "SELF_TEST_ENCODER"),
@@ -154,7 +159,7 @@ def with_phase(motion: HeadMotion, phase_rad: float) -> HeadMotion:
 
 def state_spans(result: ProcedureResult) -> dict[str, tuple[float, float]]:
     """When each procedure state ran in a fault-free run: first entry to the next change."""
-    changes = []
+    changes: list[ProcedureEvent] = []
     for event in result.events:
         if not changes or event.state != changes[-1].state:
             changes.append(event)

@@ -70,7 +70,9 @@ def case_name(frequency_hz: float, amplitude_mm: float) -> str:
 
 def study_cases(config: Config) -> list[tuple[str, HeadMotion]]:
     """The sine cases: the paper's six, then those beyond."""
-    cases = [(case_name(f, a), sine(f, a)) for f, a in config.experiment.sine_cases]
+    cases: list[tuple[str, HeadMotion]] = [
+        (case_name(f, a), sine(f, a)) for f, a in config.experiment.sine_cases
+    ]
     cases += [(case_name(f, a), sine(f, a)) for f, a in BEYOND]
     return cases
 

@@ -15,8 +15,8 @@ It sits between the sensors and the controller, and between the controller and t
   bridge), and the force is unknown. One step is physical: when the tube leaves the membrane
   faster than the viscoelastic membrane follows, the force falls to zero at once; a fall into
   the zero band while the encoder shows the stage backing away faster than
-  ``separation_speed_mm_s`` is taken as that separation. The same test seen from the DOB: d_hat = Q(x - P_fn^-1 F)
-  would have to move faster than any head can.
+  ``separation_speed_mm_s`` is taken as that separation. The same test seen from the DOB: a
+  step in F would make d_hat = Q(x - P_fn^-1 F) move faster than any head can.
 * the same force reading, bit for bit, ``stuck_samples`` times in a row: a live sensor dithers
   by at least one count, so the sensor is stuck and the force is unknown (``stuck_detection``
   is off only for an ideal, noise-free sensor);

@@ -28,15 +28,14 @@ def _bands(axis: Any, t: np.ndarray, states: np.ndarray, modes: np.ndarray) -> N
     """Shade the steps (a)-(e) and the safe states behind a panel."""
     if t.size == 0:
         return
-    keys = [
-        ("safe", int(m)) if m != sup.ARMED else ("step", steps.STEP_LETTERS[int(s)])
+    colors = [
+        SAFE_COLORS.get(int(m)) if m != sup.ARMED else STEP_COLORS.get(steps.STEP_LETTERS[int(s)])
         for s, m in zip(states, modes, strict=True)
     ]
     start = 0
-    for i in range(1, len(keys) + 1):
-        if i == len(keys) or keys[i] != keys[start]:
-            kind, value = keys[start]
-            color = SAFE_COLORS.get(value) if kind == "safe" else STEP_COLORS.get(value)
+    for i in range(1, len(colors) + 1):
+        if i == len(colors) or colors[i] != colors[start]:
+            color = colors[start]
             if color:
                 axis.axvspan(t[start], t[min(i, len(t) - 1)], color=color, lw=0, zorder=0)
             start = i

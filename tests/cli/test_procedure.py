@@ -1,0 +1,113 @@
+"""``headmotion procedure``, ``faults`` and ``success-rate``: outputs, JSON keys, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from headmotion.sim.procedure import RECORD_COLUMNS
+from tests.cli.test_paper import assert_user_error, run
+
+
+def test_procedure_json_and_outputs(tmp_path: Path, capsys) -> None:
+    code, out, _ = run(
+        ["procedure", "--out", str(tmp_path), "--fault", "spike@4:0.2", "--json"], capsys
+    )
+    assert code == 0
+    result = json.loads(out)
+    assert {"success", "reason", "final_state", "max_true_force_n", "events", "detections"} <= set(
+        result
+    )
+    assert result["success"] is True and result["final_state"] == "DONE"
+    assert {"t_s", "state", "alarm"} == set(result["events"][0])
+    detection = result["detections"][0]
+    assert detection["fault"] == "spike@4:0.2"
+    assert detection["injected_s"] == 4.0 and detection["detected_s"] == pytest.approx(4.0)
+    assert json.loads((tmp_path / "procedure.json").read_text()) == result
+    assert (tmp_path / "procedure.png").stat().st_size > 10_000
+    table = pq.read_table(tmp_path / "timeseries.parquet")
+    assert tuple(table.column_names) == RECORD_COLUMNS
+
+
+def test_procedure_timeline_on_stdout(tmp_path: Path, capsys) -> None:
+    code, out, _ = run(
+        ["procedure", "--mode", "force", "--out", str(tmp_path), "--fault", "nan@3.5:30"], capsys
+    )
+    assert code == 0
+    assert "Timeline" in out and "RETRACT" in out and "force-nonfinite" in out
+    assert "FAILED" in out and "nan@3.5:30" in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--fault", "smoke@1"], "unknown kind 'smoke'"),
+        (["--fault", "nan"], "expected KIND@TIME_S[:MAGNITUDE]"),
+        (["--fault", "nan@99"], "past the end of the run (30 s)"),
+        (["--fault", "spike@2:x"], "MAGNITUDE = 'x' is not a number"),
+        (["--mode", "none"], "the procedure needs a compensation mode"),
+        (["--head-motion", "sine:0:1"], "FREQ_HZ = 0 must be positive"),
+    ],
+)
+def test_procedure_bad_input_is_one_line(tmp_path: Path, capsys, argv, fragment) -> None:
+    assert_user_error(["procedure", "--out", str(tmp_path), *argv], capsys, fragment)
+    assert not (tmp_path / "procedure.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("toml", "fragment"),
+    [
+        (
+            "[procedure]\ntouch_threshold_n = 0.7\n",
+            "procedure.touch_threshold_n = 0.7 N must be below",
+        ),
+        ("[procedure]\napproach_speed_mm_s = -2\n", "procedure.approach_speed_mm_s = -2"),
+    ],
+)
+def test_procedure_bad_config_is_one_line(tmp_path: Path, capsys, toml, fragment) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(toml)
+    assert_user_error(
+        ["procedure", "--config", str(path), "--out", str(tmp_path)], capsys, fragment
+    )
+
+
+def test_faults_campaign_outputs(tmp_path: Path, capsys) -> None:
+    code, out, _ = run(
+        ["faults", "--runs", "12", "--seed", "2", "--out", str(tmp_path), "--json"], capsys
+    )
+    assert code == 0
+    summary = json.loads(out)
+    assert summary["runs"] == 12 and summary["breaches"] == 0
+    assert json.loads((tmp_path / "summary.json").read_text()) == summary
+    rows = pq.read_table(tmp_path / "runs.parquet")
+    assert rows.num_rows == 12
+    assert {"kind", "step", "time_s", "magnitude", "outcome", "latency_samples"} <= set(
+        rows.column_names
+    )
+    assert (tmp_path / "summary.md").read_text().startswith("| kind |")
+    assert (tmp_path / "faults.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--runs", "0"], "--runs 0: must be at least 1"),
+        (["--runs", "many"], "--runs 'many': not a whole number"),
+        (["--runs", "3", "--seed", "-1"], "--seed -1: must be at least 0"),
+    ],
+)
+def test_faults_bad_input_is_one_line(tmp_path: Path, capsys, argv, fragment) -> None:
+    assert_user_error(["faults", "--out", str(tmp_path), *argv], capsys, fragment)
+
+
+def test_success_rate_outputs(tmp_path: Path, capsys) -> None:
+    code, out, _ = run(["success-rate", "--runs", "1", "--out", str(tmp_path)], capsys)
+    assert code == 0
+    assert "sine-0.5Hz-2.0mm" in out and "startle" in out
+    document = json.loads((tmp_path / "success.json").read_text())
+    assert document["runs_per_case"] == 1
+    assert {"case", "mode", "runs", "successes", "rate", "ci95"} <= set(document["cases"][0])

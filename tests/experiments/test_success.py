@@ -1,0 +1,53 @@
+"""The success-rate study: its cases, the Wilson interval, and one tiny run."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from headmotion.config import load_config
+from headmotion.experiments.success import (
+    STARTLE_CASE,
+    study_cases,
+    study_markdown,
+    success_study,
+    wilson,
+)
+
+
+def wilson_closed_form(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 10), (3, 10), (10, 10), (57, 100)])
+def test_wilson_interval_matches_its_closed_form(k, n) -> None:
+    assert wilson(k, n) == pytest.approx(wilson_closed_form(k, n), abs=1e-12)
+
+
+def test_cases_cover_the_paper_and_beyond() -> None:
+    names = [name for name, _ in study_cases(load_config())]
+    assert names[:6] == [
+        "sine-0.05Hz-0.5mm",
+        "sine-0.05Hz-1.0mm",
+        "sine-0.1Hz-0.5mm",
+        "sine-0.1Hz-1.0mm",
+        "sine-0.2Hz-0.5mm",
+        "sine-0.2Hz-1.0mm",
+    ]
+    assert "sine-0.3Hz-2.0mm" in names and "sine-0.5Hz-1.0mm" in names
+
+
+def test_a_tiny_study_runs_every_case_in_both_modes() -> None:
+    config = load_config()
+    results = success_study(config, runs=2, seed=3)
+    cases = {r.case for r in results}
+    assert STARTLE_CASE in cases and len(cases) == len(study_cases(config)) + 1
+    assert {r.mode for r in results} == {"force", "force+dob"}
+    gentle = next(r for r in results if r.case == "sine-0.05Hz-0.5mm" and r.mode == "force+dob")
+    assert gentle.successes == 2
+    table = study_markdown(results)
+    assert table.count("\n") == len(cases) + 2
