@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from headmotion.config import FAULT_KINDS, load_config
+from headmotion.control.cascade import Mode
 from headmotion.experiments.faults import draw_fault, run_campaign, state_spans
 from headmotion.plant.head import sine
 from headmotion.procedure.steps import STATE_NAMES
 from headmotion.sim.procedure import simulate_procedure
-from headmotion.control.cascade import Mode
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def test_rows_are_one_per_run(campaign) -> None:
 def test_state_spans_follow_the_events(config) -> None:
     result = simulate_procedure(config, Mode.FORCE_DOB, sine(0.05, 0.5))
     spans = state_spans(result)
-    assert list(spans)[0] == "STANDOFF" and "DONE" in spans
+    assert next(iter(spans)) == "STANDOFF" and "DONE" in spans
     assert spans["STANDOFF"] == (0.0, pytest.approx(0.2))
     assert all(name in STATE_NAMES for name in spans)
 
