@@ -12,7 +12,9 @@ Measured:
 3. python-control (``benchmarks/peers/python_control_loop.py``), a short horizon extrapolated;
 4. bdsim (``benchmarks/peers/bdsim_loop.py``), a short horizon extrapolated; null if missing;
 5. ``scipy.signal.dlsim`` on the linear loop of the ``ideal`` preset (``peers/dlsim_loop.py``);
-6. one ``CascadeController.step`` call from Python (the runtime path), median µs per call.
+6. one ``CascadeController.step`` call from Python (the runtime path), median µs per call;
+7. the procedure kernel (``headmotion.sim.procedure.run_procedure``: supervisor, procedure,
+   cascade and plant) on one fault-free procedure, against (1).
 
 Before any ratio is printed, (1), (3), (4) and (5) must produce the same trajectory on the
 ``ideal`` preset, and (3) and (4) the kernel's force-error RMS on the ``paper`` preset; if not,
@@ -48,8 +50,10 @@ from peers.python_control_loop import PythonControlLoop
 
 from headmotion.config import Config, load_config, with_overrides
 from headmotion.control.cascade import CascadeController, Mode
-from headmotion.plant.head import HeadMotion, sine
+from headmotion.plant.head import HeadMotion, parse_head_motion, sine
 from headmotion.sim import kernel
+from headmotion.sim import procedure as procedure_kernel
+from headmotion.sim.procedure import ProcedureScenario, step_limits
 from headmotion.sim.scenario import ScenarioArrays, build_scenario, window_steps
 
 HEAD_MOTION = sine(0.1, 1.0)
@@ -292,6 +296,48 @@ def time_kernel_batch(config: Config, n: int, n_steps: int, window: int, repeats
     return Rate.from_times([once(n_steps) for _ in range(repeats)], n * n_steps)
 
 
+def time_supervised(config: Config, repeats: int) -> Rate:
+    """The procedure kernel (supervisor, procedure, cascade, plant) on one whole procedure."""
+    motion = parse_head_motion(config.procedure.head_motion)
+    max_steps, settle_steps = step_limits(config)
+
+    def once() -> tuple[float, int]:
+        scenario = ProcedureScenario.build(config, Mode.FORCE_DOB, motion, (), SEED)
+        c = scenario.controller
+        summary = np.zeros(procedure_kernel.N_SUMMARY)
+        start = time.perf_counter()
+        procedure_kernel.run_procedure(
+            c.cascade_p,
+            c.cascade_s,
+            c.supervisor_p,
+            c.supervisor_s,
+            c.procedure_p,
+            c.procedure_s,
+            c.glue,
+            scenario.plant_p,
+            scenario.plant_s,
+            scenario.cutter_p,
+            scenario.cutter_s,
+            scenario.head_p,
+            scenario.head_samples,
+            scenario.fault_p,
+            scenario.fault_s,
+            scenario.detect_masks,
+            scenario.seed,
+            max_steps,
+            settle_steps,
+            summary,
+            np.zeros((8, procedure_kernel.N_DETECTION)),
+            np.zeros((procedure_kernel.MAX_EVENTS, procedure_kernel.N_EVENT)),
+            np.zeros((0, procedure_kernel.N_RECORD)),
+            1,
+        )
+        return time.perf_counter() - start, int(summary[procedure_kernel.SUMMARY.steps])
+
+    _, steps = once()  # compile, or load the cached machine code
+    return Rate.from_times([once()[0] for _ in range(repeats)], steps)
+
+
 def time_peer(
     run: Callable[[int, NDArray[np.float64]], Trajectory],
     n_steps: int,
@@ -392,6 +438,7 @@ def measure(settings: Settings) -> dict[str, Any]:
     batch = time_kernel_batch(
         config, settings.batch_size, batch_steps, batch_window, settings.slow_repeats
     )
+    supervised = time_supervised(config, settings.fast_repeats)
 
     ideal = load_config(preset="ideal")
     linear = DlsimLoop(
@@ -412,6 +459,7 @@ def measure(settings: Settings) -> dict[str, Any]:
         "rms_checks": rms_checks,
         "single": single,
         "batch": batch,
+        "supervised": supervised,
         "peers": peer_rates,
         "peer_steps": peer_steps,
         "controller_us": controller_us,
@@ -456,6 +504,11 @@ def summary(results: dict[str, Any]) -> dict[str, Any]:
         "ratio_vs_bdsim": ratio.get(BDSIM),
         "controller_call_us_median": results["controller_us"],
         "floor_steps_per_s": results["floor"].steps_per_s,
+        "supervised_steps_per_s": results["supervised"].steps_per_s,
+        "supervised_slowdown": results["single"].steps_per_s / results["supervised"].steps_per_s,
+        "batch_per_thread_over_single": results["batch"].steps_per_s
+        / results["threads"]
+        / results["single"].steps_per_s,
     }
 
 
@@ -515,7 +568,18 @@ def print_report(results: dict[str, Any], quick: bool) -> None:
         f"scenario-steps/s, {settings.batch_duration_s:g} s per scenario",
     )
     speedup = results["batch"].steps_per_s / results["single"].steps_per_s
-    print(f"  {'':<34} {'':>12}   = {speedup:.2f}x one scenario on {results['threads']} threads")
+    per_thread = speedup / results["threads"]
+    print(
+        f"  {'':<34} {'':>12}   = {speedup:.2f}x one scenario on {results['threads']} threads "
+        f"({per_thread:.2f}x per thread)"
+    )
+    rate_line(
+        "supervised: whole procedure",
+        results["supervised"],
+        "supervisor + procedure + cascade + plant, fault-free",
+    )
+    slowdown = results["single"].steps_per_s / results["supervised"].steps_per_s
+    print(f"  {'':<34} {'':>12}   = {slowdown:.2f}x the cost of an unsupervised step")
     peer_note = (
         f"{settings.peer_duration_s:g} s horizon ({results['peer_steps']} steps), "
         "extrapolated linearly"

@@ -27,6 +27,9 @@ KEYS = {
     "ratio_vs_bdsim",
     "controller_call_us_median",
     "floor_steps_per_s",
+    "supervised_steps_per_s",
+    "supervised_slowdown",
+    "batch_per_thread_over_single",
 }
 HAS_BDSIM = importlib.util.find_spec("bdsim") is not None
 # run the script as `python benchmarks/run.py` would, with `import bdsim` made to fail
