@@ -504,7 +504,7 @@ class ProcedureConfig(Section):
         1.0, "mm/s", "assumption A12", "bounded speed of the touch-detection approach", gt=0.0
     )
     touch_threshold_n: float = param(
-        0.02, "N", "assumption A12", "measured force that detects the touch", gt=0.0
+        0.01, "N", "assumption A12", "measured force that detects the touch", gt=0.0
     )
     touch_timeout_s: float = param(
         6.0, "s", "assumption A12", "time allowed from the start of the approach to the touch", gt=0

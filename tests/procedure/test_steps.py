@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -106,7 +108,8 @@ def test_approach_touch_engages_compensation(config) -> None:
         assert step(p, s, position=s[S.reference], force=0.0) == "APPROACH"
         assert s[S.reference] == pytest.approx(start + 0.001 * k)
     assert s[S.control] == steps.POSITION_CONTROL
-    assert step(p, s, force=0.021) == "SETTLE"  # above touch_threshold_n = 0.02 N
+    assert step(p, s, force=0.0099) == "APPROACH"
+    assert step(p, s, force=0.0101) == "SETTLE"  # above touch_threshold_n = 0.01 N
     assert s[S.control] == steps.COMPENSATION
     assert s[S.setpoint] == config.force_controller.desired_force_n
 
@@ -178,9 +181,9 @@ def insertion(config):
 def test_insertion_ramps_the_force_reference_with_the_depth(config) -> None:
     p, s = insertion(config)
     stiffness = 35.87 / 19.0
-    for k in range(1, 501):  # 0.1 mm at 0.2 mm/s: 500 samples
+    for k in range(1, 501):  # 0.1 mm at a mean 0.2 mm/s: 500 samples, raised cosine
         step(p, s, force=s[S.setpoint], cutter=config.cutter.in_tube_mm)
-        assert s[S.offset] == pytest.approx(min(0.0002 * k, 0.1))
+        assert s[S.offset] == pytest.approx(0.05 * (1 - math.cos(math.pi * k / 500)))
         assert s[S.setpoint] == pytest.approx(0.04 + stiffness * s[S.offset])
     assert s[S.setpoint] == pytest.approx(0.04 + stiffness * 0.1)
     follow_setpoint_until(p, s, "RELEASE", config.cutter.in_tube_mm)
@@ -204,6 +207,16 @@ def test_release_then_withdraw_to_the_standoff(config) -> None:
     assert s[S.success] == 1.0
 
 
+def test_withdraw_goes_back_from_a_membrane_that_moved_back(config) -> None:
+    p, s = insertion(config)
+    follow_setpoint_until(p, s, "RELEASE", config.cutter.in_tube_mm)
+    # the head moved back 1 mm since the start: the standoff (-1.5) is only 0.5 mm behind
+    step(p, s, position=-1.0, cutter=config.cutter.home_mm)
+    assert s[S.test_target] == pytest.approx(-1.0 - config.procedure.initial_gap_mm)
+    step(p, s, position=-1.0, cutter=config.cutter.home_mm)
+    assert s[S.reference] < -1.0  # away from the patient, never toward
+
+
 def test_pause_rule_resumes_an_insertion_where_it_stopped(config) -> None:
     p, s = insertion(config)
     for _ in range(100):
@@ -218,7 +231,8 @@ def test_pause_rule_resumes_an_insertion_where_it_stopped(config) -> None:
         assert step(p, s, force=s[S.setpoint]) == "PAUSED"
     assert step(p, s, force=s[S.setpoint]) == "INSERTION"  # resume_dwell_s = 0.3 s
     step(p, s, force=s[S.setpoint])
-    assert s[S.offset] == pytest.approx(depth + 0.0002)
+    assert s[S.offset] == pytest.approx(0.05 * (1 - math.cos(math.pi * 101 / 500)))
+    assert s[S.offset] > depth
 
 
 def test_pause_restarts_a_myringotomy_and_times_out(config) -> None:

@@ -16,6 +16,7 @@ from headmotion.procedure import supervisor as sup
 from headmotion.procedure.supervisor import ALARM, PARAMS, STATE, Supervisor
 
 S = STATE
+TS = 0.001
 
 
 @pytest.fixture()
@@ -121,9 +122,9 @@ def test_a_fall_to_zero_is_separation_only_while_backing_away(blocks) -> None:
     p, s = blocks
     speed_step = 0.002  # 2 mm/s back at 1 kHz, beyond separation_speed_mm_s = 0.5
     for value, x in [(0.150, 1.000), (0.149, 1.000 - speed_step)]:
-        sup.screen_position(p, s, x, True)
+        sup.screen_position(p, s, x, True, TS)
         sup.screen_force(p, s, value, True)
-    sup.screen_position(p, s, 1.0 - 2 * speed_step, True)
+    sup.screen_position(p, s, 1.0 - 2 * speed_step, True, TS)
     assert sup.screen_force(p, s, 0.0003, True) == 0  # the tube left the membrane
     assert sup.screen_force(p, s, 0.0001, True) == 0  # and the old slope is forgotten
     # the same fall with the stage at rest is a fault
@@ -132,20 +133,22 @@ def test_a_fall_to_zero_is_separation_only_while_backing_away(blocks) -> None:
         Supervisor.from_config(load_config()).initial_state(),
     )
     for value in (0.150, 0.149):
-        sup.screen_position(p2, s2, 1.0, True)
+        sup.screen_position(p2, s2, 1.0, True, TS)
         sup.screen_force(p2, s2, value, True)
-    sup.screen_position(p2, s2, 1.0, True)
+    sup.screen_position(p2, s2, 1.0, True, TS)
     assert sup.screen_force(p2, s2, 0.0003, True) == ALARM.force_outlier
 
 
 def test_encoder_jump_is_rejected_once_and_re_anchors(blocks) -> None:
     p, s = blocks
-    assert sup.screen_position(p, s, 0.500, True) == 0
-    assert sup.screen_position(p, s, 0.530, True) == 0  # 0.03 mm: within 0.06 mm per sample
-    assert sup.screen_position(p, s, 1.030, True) == ALARM.encoder_jump
+    assert sup.screen_position(p, s, 0.500, True, TS) == 0
+    assert sup.screen_position(p, s, 0.530, True, TS) == 0  # 0.03 mm: within 0.06 mm per sample
+    assert sup.screen_position(p, s, 1.030, True, TS) == ALARM.encoder_jump
     assert s[S.rebase] == 1.0
-    assert sup.screen_position(p, s, 1.031, True) == 0  # judged against the jumped reading
+    assert sup.screen_position(p, s, 1.031, True, TS) == 0  # judged against the jumped reading
     assert s[S.position] == 1.031
+    # after a sample 5 periods late the stage may have moved 5 x 0.04 mm
+    assert sup.screen_position(p, s, 1.031 + 0.2, True, 5 * TS) == 0
 
 
 def test_overruns_count_within_the_window(config, blocks) -> None:
@@ -178,14 +181,14 @@ def test_one_long_gap_loses_the_timing(config, blocks) -> None:
 
 def test_saturation_and_stall(config, blocks) -> None:
     p, s = blocks
-    sup.screen_position(p, s, 0.0, True)
+    sup.screen_position(p, s, 0.0, True, TS)
     limit = config.stage.command_limit_v
     n = config.supervisor.saturation_samples
     alarms = [sup.guard_command(p, s, limit) for _ in range(n)]
     assert alarms[-1] & ALARM.saturation and not alarms[-2] & ALARM.saturation
     # the stage does not move: the stall fires on the stall_samples-th sample beyond 1 V
     p, s = Supervisor.from_config(config).params(), Supervisor.from_config(config).initial_state()
-    sup.screen_position(p, s, 0.0, True)
+    sup.screen_position(p, s, 0.0, True, TS)
     m = config.supervisor.stall_samples
     alarms = [sup.guard_command(p, s, 1.2) for _ in range(m)]
     assert alarms[-1] == ALARM.stall and alarms[-2] == 0
@@ -195,7 +198,7 @@ def test_saturation_and_stall(config, blocks) -> None:
 def test_a_moving_stage_is_not_stalled(config, blocks) -> None:
     p, s = blocks
     for k in range(3 * config.supervisor.stall_samples):
-        sup.screen_position(p, s, 0.001 * k, True)  # 1 um per sample: beyond 0.5 um
+        sup.screen_position(p, s, 0.001 * k, True, TS)  # 1 um per sample: beyond 0.5 um
         assert sup.guard_command(p, s, 2.0) == 0
 
 
@@ -261,7 +264,7 @@ def test_safe_states_only_escalate(blocks) -> None:
 
 def test_retract_ramps_back_and_follows_the_head_while_in_contact(config, blocks) -> None:
     p, s = blocks
-    sup.screen_position(p, s, 0.50, True)
+    sup.screen_position(p, s, 0.50, True, TS)
     step = config.supervisor.retract_speed_mm_s * config.simulation.control_period_s  # 0.03
     distance = config.supervisor.retract_distance_mm  # 5 mm
     first = sup.retract_reference(p, s, 0.48, False)
@@ -278,7 +281,7 @@ def test_retract_ramps_back_and_follows_the_head_while_in_contact(config, blocks
 
 def test_retract_gives_up_only_when_disabling_is_better(config, blocks) -> None:
     p, s = blocks
-    sup.screen_position(p, s, 0.50, True)
+    sup.screen_position(p, s, 0.50, True, TS)
     sup.retract_reference(p, s, 0.5, False)
     s[S.retract_elapsed] = round(config.supervisor.retract_timeout_s / 1e-3)
     assert sup.retract_timed_out(p, s, in_contact=False)

@@ -199,7 +199,7 @@ def controller_sample(
     P = steps.STATE
     # 1. screening
     alarms = sup.screen_timing(sp, ss, period)
-    position_alarms = sup.screen_position(sp, ss, position, position_valid)
+    position_alarms = sup.screen_position(sp, ss, position, position_valid, period)
     force_alarms = sup.screen_force(sp, ss, force, force_valid)
     alarms |= position_alarms | force_alarms
     position_ok = position_alarms == 0

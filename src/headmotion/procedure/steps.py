@@ -16,10 +16,13 @@ MYRINGOTOMY               (c)   the CR mechanism moves the cutter out, holds it 
                                 incision, and brings it back just inside the tube
 INSERTION_DWELL           (d)   the force error must again stay inside the band for the dwell
 INSERTION                 (d)   the force reference rises by P_fn(0) x ``insertion_depth_mm``
-                                at ``insertion_speed_mm_s`` (the holder advances that far on
+                                in a raised-cosine profile at the mean speed
+                                ``insertion_speed_mm_s`` (the holder advances that far on
                                 the nominal membrane) and is held
 RELEASE                   (e)   the cutter goes fully into the holder, releasing the tube
-WITHDRAW                  (e)   back to the standoff at ``withdraw_speed_mm_s``
+WITHDRAW                  (e)   back at ``withdraw_speed_mm_s`` to the standoff, or to
+                                ``initial_gap_mm`` behind where the tube left the membrane
+                                if the head has moved back since the start
 DONE                            success
 PAUSED                    (c-d) see below
 FAILED                          the supervisor holds the device in a safe state
@@ -149,6 +152,7 @@ class ProcedureParams(NamedTuple):
     insertion_hold: int = 1
     stiffness: int = 1  # P_fn(0), N/mm
     withdraw_step: int = 1
+    withdraw_distance: int = 1
     position_tolerance: int = 1
     resume_dwell: int = 1
     pause_timeout: int = 1
@@ -181,11 +185,12 @@ class ProcedureState(NamedTuple):
     pauses: int = 1
     paused_from: int = 1
     resume_phase: int = 1
+    progress: int = 1  # fraction of the insertion advance done
     elapsed: int = 1  # samples since the start
     sum_force: int = 1
     sum_force_sq: int = 1
     standoff: int = 1  # mm
-    test_target: int = 1  # mm
+    test_target: int = 1  # target of the encoder test, then of the withdrawal, mm
     violation: int = 1  # the device's own success criteria were broken in (c)-(d)
     start_requested: int = 1
 
@@ -238,6 +243,7 @@ class Procedure:
             "insertion_hold": samples(pr.insertion_hold_s),
             "stiffness": c.membrane.nominal_dc_stiffness_n_per_mm,
             "withdraw_step": pr.withdraw_speed_mm_s * ts,
+            "withdraw_distance": pr.initial_gap_mm,
             "position_tolerance": pr.position_tolerance_mm,
             "resume_dwell": samples(pr.resume_dwell_s),
             "pause_timeout": samples(pr.pause_timeout_s),
@@ -367,6 +373,7 @@ def procedure_step(
             s[STATE.reason] = REASON_NONE
             s[STATE.released] = 0.0
             s[STATE.offset] = 0.0
+            s[STATE.progress] = 0.0
             s[STATE.setpoint] = p[PARAMS.desired_force]
             s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
             go(s, STANDOFF)
@@ -428,11 +435,13 @@ def procedure_step(
         if pause_alarm:
             pause(p, s, step)
         elif int(s[STATE.phase]) == 0:
-            s[STATE.offset] = min(
-                s[STATE.offset] + p[PARAMS.insertion_step], p[PARAMS.insertion_depth]
-            )
+            # a raised-cosine advance at the mean insertion speed: no step in the force rate
+            # at either end, so the force loop does not overshoot toward the trip level
+            depth = p[PARAMS.insertion_depth]
+            s[STATE.progress] = min(s[STATE.progress] + p[PARAMS.insertion_step] / depth, 1.0)
+            s[STATE.offset] = depth * 0.5 * (1.0 - np.cos(np.pi * s[STATE.progress]))
             s[STATE.setpoint] = p[PARAMS.desired_force] + p[PARAMS.stiffness] * s[STATE.offset]
-            if s[STATE.offset] >= p[PARAMS.insertion_depth]:
+            if s[STATE.progress] >= 1.0:
                 next_phase(s)
         elif s[STATE.phase_samples] >= p[PARAMS.insertion_hold]:
             s[STATE.cutter_target] = p[PARAMS.cutter_home]
@@ -452,12 +461,16 @@ def procedure_step(
             s[STATE.released] = 1.0
             s[STATE.control] = POSITION_CONTROL
             s[STATE.reference] = position
+            # back to the standoff, or at least the standoff gap behind the membrane: the head
+            # may have moved since the start, and the standoff can lie beyond the membrane now
+            s[STATE.test_target] = min(s[STATE.standoff], position - p[PARAMS.withdraw_distance])
             go(s, WITHDRAW)
         elif elapsed >= p[PARAMS.cutter_timeout]:
             fail(s, REASON_CUTTER)
     elif step == WITHDRAW:
-        s[STATE.reference] = ramp(s[STATE.reference], s[STATE.standoff], p[PARAMS.withdraw_step])
-        if abs(position - s[STATE.standoff]) <= p[PARAMS.position_tolerance]:
+        target = s[STATE.test_target]
+        s[STATE.reference] = ramp(s[STATE.reference], target, p[PARAMS.withdraw_step])
+        if abs(position - target) <= p[PARAMS.position_tolerance]:
             s[STATE.success] = 0.0 if s[STATE.violation] != 0.0 else 1.0
             go(s, DONE)
 

@@ -358,15 +358,21 @@ def screen_force(
 
 @njit(cache=True, inline="always", error_model="numpy")
 def screen_position(
-    p: NDArray[np.float64], s: NDArray[np.float64], reading: float, valid: bool
+    p: NDArray[np.float64], s: NDArray[np.float64], reading: float, valid: bool, period: float
 ) -> int:
-    """Screen one encoder reading; a jump re-anchors the history. Returns the alarm bits."""
+    """Screen one encoder reading; a jump re-anchors the history. Returns the alarm bits.
+
+    The jump threshold is per control period: after a late sample the stage may have moved
+    for several (``period`` s since the previous sample).
+    """
     alarms = 0
     accepted = False
+    periods = max(period / p[PARAMS.period], 1.0) if math.isfinite(period) else 1.0
     if not valid or not math.isfinite(reading):
         alarms |= ALARM.position_invalid
     elif (
-        s[STATE.position_seen] != 0.0 and abs(reading - s[STATE.position]) > p[PARAMS.encoder_jump]
+        s[STATE.position_seen] != 0.0
+        and abs(reading - s[STATE.position]) > p[PARAMS.encoder_jump] * periods
     ):
         # the stage cannot move that far in one sample: the reading is rejected, and the next
         # ones are judged against it, so a lasting offset is caught once, not forever
