@@ -529,7 +529,7 @@ class ProcedureConfig(Section):
         0.1, "mm", "assumption A12", "advance of the holder relative to the membrane", gt=0.0
     )
     insertion_speed_mm_s: float = param(
-        0.2, "mm/s", "assumption A12", "bounded speed of the insertion advance", gt=0.0
+        0.1, "mm/s", "assumption A12", "bounded speed of the insertion advance", gt=0.0
     )
     insertion_hold_s: float = param(
         0.2, "s", "assumption A12", "hold at full depth before release", ge=0.0
@@ -704,7 +704,7 @@ class SupervisorConfig(Section):
         20, "samples", "assumption A14", "samples below contact_min_n that mean contact lost", ge=1
     )
     follow_band_n: float = param(
-        0.04,
+        0.025,
         "N",
         "assumption A14",
         "|F - F_ref| beyond which the loop is not following the head",

@@ -37,6 +37,10 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
         raise UserError(f"cannot write {target}: {exc.strerror}") from None
     os.close(handle)
     temporary = Path(name)
+    # mkstemp creates the file private (0600); an output file gets the user's usual mode
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(temporary, 0o666 & ~umask)
     try:
         yield temporary
         with open(temporary, "rb+") as flushed:

@@ -181,9 +181,9 @@ def insertion(config):
 def test_insertion_ramps_the_force_reference_with_the_depth(config) -> None:
     p, s = insertion(config)
     stiffness = 35.87 / 19.0
-    for k in range(1, 501):  # 0.1 mm at a mean 0.2 mm/s: 500 samples, raised cosine
+    for k in range(1, 1001):  # 0.1 mm at a mean 0.1 mm/s: 1000 samples, raised cosine
         step(p, s, force=s[S.setpoint], cutter=config.cutter.in_tube_mm)
-        assert s[S.offset] == pytest.approx(0.05 * (1 - math.cos(math.pi * k / 500)))
+        assert s[S.offset] == pytest.approx(0.05 * (1 - math.cos(math.pi * k / 1000)))
         assert s[S.setpoint] == pytest.approx(0.04 + stiffness * s[S.offset])
     assert s[S.setpoint] == pytest.approx(0.04 + stiffness * 0.1)
     follow_setpoint_until(p, s, "RELEASE", config.cutter.in_tube_mm)
@@ -222,7 +222,7 @@ def test_pause_rule_resumes_an_insertion_where_it_stopped(config) -> None:
     for _ in range(100):
         step(p, s, force=s[S.setpoint], cutter=config.cutter.in_tube_mm)
     depth = s[S.offset]
-    assert step(p, s, force=0.0, pause=True) == "PAUSED"
+    assert step(p, s, force=s[S.setpoint] + 0.03, pause=True) == "PAUSED"
     assert s[S.cutter_target] == config.cutter.in_tube_mm
     for _ in range(50):
         step(p, s, force=s[S.setpoint], pause=True)
@@ -231,16 +231,17 @@ def test_pause_rule_resumes_an_insertion_where_it_stopped(config) -> None:
         assert step(p, s, force=s[S.setpoint]) == "PAUSED"
     assert step(p, s, force=s[S.setpoint]) == "INSERTION"  # resume_dwell_s = 0.3 s
     step(p, s, force=s[S.setpoint])
-    assert s[S.offset] == pytest.approx(0.05 * (1 - math.cos(math.pi * 101 / 500)))
+    assert s[S.offset] == pytest.approx(0.05 * (1 - math.cos(math.pi * 101 / 1000)))
     assert s[S.offset] > depth
 
 
 def test_pause_restarts_a_myringotomy_and_times_out(config) -> None:
     p, s = myringotomy(config)
     step(p, s, force=0.04, cutter=config.cutter.in_tube_mm)
-    assert step(p, s, force=0.0, cutter=config.cutter.out_mm, pause=True) == "PAUSED"
+    assert step(p, s, force=0.07, cutter=config.cutter.out_mm, pause=True) == "PAUSED"
     assert s[S.cutter_target] == config.cutter.in_tube_mm
-    assert run_until(p, s, "FAILED", force=0.0) == 2000  # pause_timeout_s = 2 s
+    # 0.07 N: out of the 0.015 N band, inside the success thresholds: no resume, no abort
+    assert run_until(p, s, "FAILED", force=0.07) == 2000  # pause_timeout_s = 2 s
     assert s[S.reason] == steps.REASON_PAUSE_TIMEOUT
 
 
@@ -253,11 +254,11 @@ def test_too_many_pauses_abort(config) -> None:
     assert s[S.reason] == steps.REASON_TOO_MANY_PAUSES
 
 
-def test_device_criteria_broken_in_c_d_fail_the_success(config) -> None:
+def test_device_criteria_broken_in_c_d_abort(config) -> None:
     p, s = insertion(config)
     # 0.12 N above the reference is 0.064 mm of motion on the nominal membrane: beyond 50 um
-    step(p, s, force=s[S.setpoint] + 0.12, cutter=config.cutter.in_tube_mm)
-    assert s[S.violation] == 1.0
+    assert step(p, s, force=s[S.setpoint] + 0.12, cutter=config.cutter.in_tube_mm) == "FAILED"
+    assert s[S.violation] == 1.0 and s[S.reason] == steps.REASON_CRITERIA
 
 
 def test_procedure_timeout(config) -> None:

@@ -206,14 +206,14 @@ def test_watch_loop_contact_lost_motion_excess_and_trip(config, blocks) -> None:
     p, s = blocks
     feed(p, s, [0.001, 0.001])
     n = config.supervisor.contact_lost_samples
-    alarms = [sup.watch_loop(p, s, 0.04, True) for _ in range(n)]
-    # force 1 mN < 5 mN: contact lost after 20; |0.001 - 0.04| = 39 mN < 40 mN band
+    alarms = [sup.watch_loop(p, s, 0.02, True) for _ in range(n)]
+    # force 1 mN < 5 mN: contact lost after 20; |0.001 - 0.02| = 19 mN inside the 25 mN band
     assert alarms[-1] == ALARM.contact_lost and alarms[-2] == 0
     assert sup.watch_loop(p, s, 0.04, False) == 0 and s[S.low_force] == 0.0
     p, s = Supervisor.from_config(config).params(), Supervisor.from_config(config).initial_state()
-    feed(p, s, [0.10, 0.10])
+    feed(p, s, [0.066, 0.066])
     m = config.supervisor.follow_samples
-    alarms = [sup.watch_loop(p, s, 0.04, True) for _ in range(m)]
+    alarms = [sup.watch_loop(p, s, 0.04, True) for _ in range(m)]  # 26 mN off: beyond 25
     assert alarms[-1] == ALARM.motion_excess and alarms[-2] == 0
     # the trip looks 50 ms ahead along the low-passed rate: at 0.30 N rising at 1 N/s
     s[S.force] = 0.30

@@ -49,7 +49,11 @@ def test_no_fault_succeeds_in_both_compensated_modes(config, motion, mode) -> No
 
 
 def test_the_steps_run_in_order(baseline) -> None:
-    states = [e.state for e in baseline.events if not e.alarm]
+    states = []
+    for event in baseline.events:
+        if not states or event.state != states[-1]:
+            states.append(event.state)
+    assert "PAUSED" not in states  # a fault-free run at the default head motion never pauses
     order = [
         "STANDOFF",
         "SELF_TEST_FORCE",

@@ -295,3 +295,35 @@ def run_campaign(
         mode=mode.label,
         seed=seed,
     )
+
+
+def startle_envelope(
+    config: Config,
+    amplitudes_mm: list[float],
+    rises_s: list[float],
+    mode: Mode = Mode.FORCE_DOB,
+    starts: int = 8,
+) -> dict[tuple[float, float], float]:
+    """The largest true force over startles toward the device of each size and rise time.
+
+    Each (amplitude, rise) cell runs ``starts`` procedures of the default head motion, the
+    startle starting at evenly spaced times while the tube is on the membrane (SETTLE to
+    INSERTION of a fault-free run), and keeps the largest true contact force.
+    """
+    motion = parse_head_motion(config.procedure.head_motion)
+    baseline = run_procedures(config, [ProcedureScenario.build(config, mode, motion)])[0]
+    spans = state_spans(baseline)
+    first = min(spans[s][0] for s in CONTACT_STATES if s in spans)
+    last = max(spans[s][1] for s in CONTACT_STATES if s in spans)
+    times = np.linspace(first, last, starts, endpoint=False)
+    cells = [(a, r) for a in amplitudes_mm for r in rises_s]
+    scenarios = [
+        ProcedureScenario.build(config, mode, motion, [Fault("startle", float(t), -a, r)])
+        for a, r in cells
+        for t in times
+    ]
+    results = run_procedures(config, scenarios)
+    return {
+        cell: max(r.max_true_force_n for r in results[i * starts : (i + 1) * starts])
+        for i, cell in enumerate(cells)
+    }

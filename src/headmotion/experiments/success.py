@@ -151,9 +151,9 @@ def study_markdown(results: list[CaseResult]) -> str:
     for result in results:
         by_case.setdefault(result.case, {})[result.mode] = result
     lines = [
-        "| case | force only: success | 95% CI | force + DOB: success | 95% CI | "
-        "most common failure (force + DOB) |",
-        "|---|---:|---|---:|---|---|",
+        "| case | force only | 95% CI | force + DOB | 95% CI | most common failure, force only "
+        "| most common failure, force + DOB |",
+        "|---|---:|---|---:|---|---|---|",
     ]
     for case, modes in by_case.items():
         cells = []
@@ -161,6 +161,6 @@ def study_markdown(results: list[CaseResult]) -> str:
             r = modes[mode]
             cells.append(f"{r.successes}/{r.runs} ({100 * r.rate:.0f}%)")
             cells.append(f"{100 * r.low:.0f}-{100 * r.high:.0f}%")
-        failure = next(iter(modes["force+dob"].reasons), "-")
-        lines.append(f"| {case} | {' | '.join(cells)} | {failure} |")
+        cells += [next(iter(modes[mode].reasons), "-") for mode in ("force", "force+dob")]
+        lines.append(f"| {case} | {' | '.join(cells)} |")
     return "\n".join(lines) + "\n"

@@ -92,7 +92,8 @@ class Fault:
     @property
     def label(self) -> str:
         """The fault as it is written on the command line."""
-        return f"{self.kind}@{self.time_s:g}:{self.magnitude:g}"
+        label = f"{self.kind}@{self.time_s:g}:{self.magnitude:g}"
+        return f"{label}:{self.rise_s:g}" if self.kind == "startle" else label
 
     def slot(self, control_period_s: float) -> NDArray[np.float64]:
         """The packed slot of this fault."""

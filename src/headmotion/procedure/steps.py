@@ -36,6 +36,10 @@ step resumes: a myringotomy starts again from the cutter-out move, an insertion 
 its present depth. A pause longer than ``pause_timeout_s``, or more than ``max_pauses`` pauses,
 aborts the procedure, and the supervisor retracts.
 
+**Abort rule** (steps (c) and (d)): when the device's own estimate of the relative motion, or
+the measured force, leaves the success thresholds below, the procedure aborts at once and the
+supervisor retracts. The pause rule above acts earlier, at the follow band.
+
 **Success** (the paper's §2, after ref. [13]): during (c)-(d) the relative motion between the
 tube and the membrane and the contact force stay within thresholds. The relative motion is the
 tube's position on the membrane, ``x - d``, against where the procedure means it to be: where
@@ -106,6 +110,7 @@ REASON_PAUSE_TIMEOUT = 7
 REASON_TOO_MANY_PAUSES = 8
 REASON_TIMEOUT = 9
 REASON_SAFETY = 10
+REASON_CRITERIA = 11
 REASONS = (
     "completed",
     "self-test: the force zero is beyond procedure.force_zero_max_n",
@@ -118,6 +123,7 @@ REASONS = (
     "paused more than procedure.max_pauses times: head motion beyond what the loop can follow",
     "not finished within procedure.timeout_s",
     "the safety supervisor stopped the procedure",
+    "the relative motion or the contact force left the success thresholds during (c)-(d)",
 )
 """Why a procedure ended, by reason code; a supervisor stop adds the alarms that caused it."""
 
@@ -484,7 +490,9 @@ def procedure_step(
             or force < p[PARAMS.force_min]
             or force > p[PARAMS.force_max]
         ):
+            # past the pause's early warning: the incision or the insertion is compromised
             s[STATE.violation] = 1.0
+            fail(s, REASON_CRITERIA)
 
 
 @njit(cache=True, inline="always", error_model="numpy")

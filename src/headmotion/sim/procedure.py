@@ -651,8 +651,9 @@ def interpret(
     relative = float(summary[SUMMARY.engaged_max_relative])
     low, high = float(summary[SUMMARY.engaged_min_force]), float(summary[SUMMARY.engaged_max_force])
     if not done:
-        reason = steps.REASONS[int(ps[steps.STATE.reason])]
-        if cause:
+        code = int(ps[steps.STATE.reason])
+        reason = steps.REASONS[code]
+        if code == steps.REASON_SAFETY and cause:
             reason += f": {', '.join(cause)}"
         success = False
     elif not device_ok:
