@@ -303,35 +303,12 @@ def time_supervised(config: Config, repeats: int) -> Rate:
 
     def once() -> tuple[float, int]:
         scenario = ProcedureScenario.build(config, Mode.FORCE_DOB, motion, (), SEED)
-        c = scenario.controller
         summary = np.zeros(procedure_kernel.N_SUMMARY)
+        detections = np.zeros((8, procedure_kernel.N_DETECTION))
+        events = np.zeros((procedure_kernel.MAX_EVENTS, procedure_kernel.N_EVENT))
+        no_record = np.zeros((0, procedure_kernel.N_RECORD))
         start = time.perf_counter()
-        procedure_kernel.run_procedure(
-            c.cascade_p,
-            c.cascade_s,
-            c.supervisor_p,
-            c.supervisor_s,
-            c.procedure_p,
-            c.procedure_s,
-            c.glue,
-            scenario.plant_p,
-            scenario.plant_s,
-            scenario.cutter_p,
-            scenario.cutter_s,
-            scenario.head_p,
-            scenario.head_samples,
-            scenario.fault_p,
-            scenario.fault_s,
-            scenario.detect_masks,
-            scenario.seed,
-            max_steps,
-            settle_steps,
-            summary,
-            np.zeros((8, procedure_kernel.N_DETECTION)),
-            np.zeros((procedure_kernel.MAX_EVENTS, procedure_kernel.N_EVENT)),
-            np.zeros((0, procedure_kernel.N_RECORD)),
-            1,
-        )
+        scenario.run(max_steps, settle_steps, summary, detections, events, no_record)
         return time.perf_counter() - start, int(summary[procedure_kernel.SUMMARY.steps])
 
     _, steps = once()  # compile, or load the cached machine code

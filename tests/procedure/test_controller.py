@@ -17,7 +17,6 @@ from headmotion.procedure.controller import (
     GLUE,
     ControllerArrays,
     check_procedure_config,
-    controller_sample,
 )
 
 TS = 0.001
@@ -29,14 +28,7 @@ def config():
 
 
 def sample(c: ControllerArrays, position=-1.5, force=0.0, request=sup.REQUEST_NONE, **kw):
-    return controller_sample(
-        c.cascade_p,
-        c.cascade_s,
-        c.supervisor_p,
-        c.supervisor_s,
-        c.procedure_p,
-        c.procedure_s,
-        c.glue,
+    return c.sample(
         position,
         force,
         kw.get("position_valid", True),

@@ -158,6 +158,41 @@ class ControllerArrays:
         """Independent copies of every vector."""
         return ControllerArrays(*(np.array(v, copy=True) for v in self.__dict__.values()))
 
+    def sample(
+        self,
+        position: float,
+        force: float,
+        position_valid: bool = True,
+        force_valid: bool = True,
+        period: float | None = None,
+        cutter: float = 0.0,
+        request: int = 0,
+    ) -> float:
+        """One device sample (:func:`controller_sample`) on these vectors: the command in V.
+
+        ``period`` defaults to the configured control period.
+        """
+        if period is None:
+            period = float(self.supervisor_p[sup.PARAMS.period])
+        return float(
+            controller_sample(
+                self.cascade_p,
+                self.cascade_s,
+                self.supervisor_p,
+                self.supervisor_s,
+                self.procedure_p,
+                self.procedure_s,
+                self.glue,
+                position,
+                force,
+                position_valid,
+                force_valid,
+                period,
+                cutter,
+                request,
+            )
+        )
+
 
 @njit(cache=True, inline="always", error_model="numpy")
 def controller_sample(

@@ -494,6 +494,45 @@ class ProcedureScenario:
             faults=tuple(fault_list),
         )
 
+    def run(
+        self,
+        max_steps: int,
+        settle_steps: int,
+        summary: NDArray[np.float64],
+        detections: NDArray[np.float64],
+        events: NDArray[np.float64],
+        record: NDArray[np.float64],
+        record_every: int = 1,
+    ) -> None:
+        """Run :func:`run_procedure` on this scenario's arrays, in place."""
+        c = self.controller
+        run_procedure(
+            c.cascade_p,
+            c.cascade_s,
+            c.supervisor_p,
+            c.supervisor_s,
+            c.procedure_p,
+            c.procedure_s,
+            c.glue,
+            self.plant_p,
+            self.plant_s,
+            self.cutter_p,
+            self.cutter_s,
+            self.head_p,
+            self.head_samples,
+            self.fault_p,
+            self.fault_s,
+            self.detect_masks,
+            self.seed,
+            max_steps,
+            settle_steps,
+            summary,
+            detections,
+            events,
+            record,
+            record_every,
+        )
+
 
 def step_limits(config: Config) -> tuple[int, int]:
     """Longest run and the settling time after the end, in control steps."""
@@ -730,33 +769,7 @@ def simulate_procedure(
     summary = np.zeros(N_SUMMARY)
     detections = np.zeros((faults.MAX_FAULTS, N_DETECTION))
     events = np.zeros((MAX_EVENTS, N_EVENT))
-    c = scenario.controller
-    run_procedure(
-        c.cascade_p,
-        c.cascade_s,
-        c.supervisor_p,
-        c.supervisor_s,
-        c.procedure_p,
-        c.procedure_s,
-        c.glue,
-        scenario.plant_p,
-        scenario.plant_s,
-        scenario.cutter_p,
-        scenario.cutter_s,
-        scenario.head_p,
-        scenario.head_samples,
-        scenario.fault_p,
-        scenario.fault_s,
-        scenario.detect_masks,
-        scenario.seed,
-        max_steps,
-        settle_steps,
-        summary,
-        detections,
-        events,
-        timeseries,
-        record_every,
-    )
+    scenario.run(max_steps, settle_steps, summary, detections, events, timeseries, record_every)
     n_rows = (int(summary[SUMMARY.steps]) + record_every - 1) // record_every if record else 0
     return interpret(config, scenario, summary, detections, events, timeseries[:n_rows])
 
