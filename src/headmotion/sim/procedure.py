@@ -36,17 +36,16 @@ from headmotion.config import Config
 from headmotion.control import cascade
 from headmotion.control.cascade import Mode
 from headmotion.layout import field_names, packed
-from headmotion.plant import contact, cutter, faults, sensors, stage
+from headmotion.plant import cutter, faults, sensors, stage
 from headmotion.plant.contact import MembraneModel
 from headmotion.plant.cutter import CutterModel
 from headmotion.plant.faults import Fault, pack_faults
-from headmotion.plant.head import PHASORS, HeadMotion, head_advance, head_rotation, head_start
-from headmotion.plant.noise import keyed_normal_pair, keyed_standard_normal, stream_key
+from headmotion.plant.head import PHASORS, HeadMotion, head_rotation
+from headmotion.plant.noise import stream_key
 from headmotion.procedure import steps
 from headmotion.procedure import supervisor as sup
 from headmotion.procedure.controller import GLUE, ControllerArrays, controller_sample
-from headmotion.sim import kernel
-from headmotion.sim.kernel import HEAD_RESYNC_STEPS
+from headmotion.sim import kernel, rig
 from headmotion.sim.scenario import plant_params
 
 
@@ -164,22 +163,18 @@ def run_procedure(
     """
     ts = plant_p[kernel.CONTROL_PERIOD]
     n_sub = int(plant_p[kernel.SUBSTEPS])
-    h = ts / n_sub
     stage_p = plant_p[kernel.STAGE : kernel.CONTACT]
     contact_p = plant_p[kernel.CONTACT : kernel.FORCE_SENSOR]
     force_sensor_p = plant_p[kernel.FORCE_SENSOR : kernel.ENCODER]
     encoder_p = plant_p[kernel.ENCODER : kernel.N_PLANT_PARAMS]
     contact_s = plant_s[kernel.CONTACT_STATE : kernel.N_PLANT_STATE]
-    noisy_force = force_sensor_p[sensors.NOISE_STD] != 0.0
-    noisy_position = encoder_p[sensors.NOISE_STD] != 0.0
-    noise_force = noise_position = 0.0
     key = stream_key(seed)
     n_record = record.shape[0]
     n_faults = int(fault_p[faults.COUNT])
     phasor = np.empty(PHASORS)
     rotation = np.empty(PHASORS)
     loads = np.empty(n_sub)
-    head_rotation(head_p, h, rotation)
+    head_rotation(head_p, ts / n_sub, rotation)
     for i in range(detections.shape[0]):
         detections[i, DETECTION.observable] = NOT_DETECTED
         detections[i, DETECTION.detected] = NOT_DETECTED
@@ -187,8 +182,6 @@ def run_procedure(
     stall_window = int(sp[sup.PARAMS.stall_samples])
     driven = np.zeros(detections.shape[0], dtype=np.int64)  # stalled and driven, in a row
 
-    position = plant_s[kernel.STAGE_STATE + stage.X]
-    velocity = plant_s[kernel.STAGE_STATE + stage.V]
     head = 0.0
     command = 0.0
     skip_until = 0
@@ -213,18 +206,24 @@ def run_procedure(
     k = 0
     for k in range(max_steps):
         t = k * ts
-        if k % HEAD_RESYNC_STEPS == 0:
-            head = head_start(head_p, head_samples, t, phasor) + faults.head_offset(fault_p, t)
-        true_force = contact.contact_force(contact_p, contact_s, position - head)
+        head, true_force, reading, force_valid, measured_position = rig.rig_sense(
+            ts,
+            contact_p,
+            contact_s,
+            force_sensor_p,
+            encoder_p,
+            plant_s,
+            head_p,
+            head_samples,
+            fault_p,
+            fault_s,
+            phasor,
+            key,
+            k,
+            head,
+        )
+        position = plant_s[kernel.STAGE_STATE + stage.X]
         max_true = max(max_true, true_force)
-        if noisy_position:
-            noise_force, noise_position = keyed_normal_pair(key, k)
-        elif noisy_force:
-            noise_force = keyed_standard_normal(key, k)
-        reading = sensors.sensor_reading(force_sensor_p, true_force, noise_force)
-        reading, force_valid = faults.force_fault(fault_p, fault_s, k, reading)
-        measured_position = sensors.sensor_reading(encoder_p, position, noise_position)
-        measured_position = faults.position_fault(fault_p, k, measured_position)
 
         late = faults.late_steps(fault_p, k, ts)
         if late > 0 and k >= skip_until:
@@ -346,21 +345,27 @@ def run_procedure(
         else:
             settled = 0
 
-        cutter.cutter_step(cutter_p, cutter_s, glue[GLUE.cutter_target])
-        for j in range(n_sub):
-            indentation_start = position - head
-            if stalled:
-                velocity = 0.0
-            else:
-                position, velocity = stage.stage_substep(stage_p, position, velocity, applied)
-            t_sub = t + (j + 1) * h
-            head = head_advance(head_p, head_samples, t_sub, phasor, rotation)
-            head += faults.head_offset(fault_p, t_sub)
-            loads[j] = contact.membrane_load(contact_p, 0.5 * (indentation_start + position - head))
-        contact.contact_period(contact_p, contact_s, loads)
+        head = rig.rig_advance(
+            ts,
+            n_sub,
+            stage_p,
+            contact_p,
+            contact_s,
+            plant_s,
+            cutter_p,
+            cutter_s,
+            head_p,
+            head_samples,
+            fault_p,
+            phasor,
+            rotation,
+            loads,
+            applied,
+            glue[GLUE.cutter_target],
+            k,
+            head,
+        )
 
-    plant_s[kernel.STAGE_STATE + stage.X] = position
-    plant_s[kernel.STAGE_STATE + stage.V] = velocity
     summary[SUMMARY.steps] = k + 1
     summary[SUMMARY.max_true_force] = max_true
     summary[SUMMARY.engaged_steps] = engaged
