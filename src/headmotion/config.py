@@ -724,6 +724,58 @@ class SupervisorConfig(Section):
     )
 
 
+class RuntimeConfig(Section):
+    """The real-time runtime, its logs, and the simulated device (``device-sim``)."""
+
+    watchdog_ms: float = param(
+        20.0,
+        "ms",
+        "assumption A20",
+        "device side: no valid command for this long and the drive retracts by itself",
+        gt=0.0,
+    )
+    watchdog_retract_v: float = param(
+        3.0, "V", "assumption A20", "the drive's own retract command, away from the patient", gt=0
+    )
+    watchdog_retract_mm: float = param(
+        5.0, "mm", "assumption A20", "how far the drive's own retract backs away", gt=0.0
+    )
+    late_margin: float = param(
+        0.8,
+        "-",
+        "assumption A20",
+        "a sample is late when it answers more than this many periods after its command; "
+        "the loop waits for it until 0.9 periods",
+        gt=0.0,
+        lt=0.9,
+    )
+    answer_timeout_s: float = param(
+        2.0, "s", "assumption A20", "how long the runtime waits for the device to pair", gt=0.0
+    )
+    silence_timeout_s: float = param(
+        1.0,
+        "s",
+        "assumption A20",
+        "no sample for this long and the run ends: the device is gone",
+        gt=0,
+    )
+    end_timeout_s: float = param(
+        3.0, "s", "assumption A20", "time given to the closing retract at the end of a run", gt=0.0
+    )
+    log_ring_samples: int = param(
+        16384, "samples", "assumption A20", "buffer between the loop and the log writer", ge=1024
+    )
+    log_flush_s: float = param(
+        0.1, "s", "issue 8", "the time series log is flushed to disk at least this often", gt=0.0
+    )
+    log_reserve_bytes: int = param(
+        262144, "bytes", "assumption A20", "space kept for safety events on a full disk", ge=4096
+    )
+    status_interval_s: float = param(
+        0.25, "s", "assumption A20", "refresh of the status line", gt=0.0
+    )
+
+
 FAULT_KINDS: tuple[str, ...] = (
     "nan",
     "inf",
@@ -865,6 +917,7 @@ class Config(Section):
     cutter: CutterConfig = CutterConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
     faults: FaultCampaignConfig = FaultCampaignConfig()
+    runtime: RuntimeConfig = RuntimeConfig()
 
     @model_validator(mode="after")
     def _check(self) -> Config:

@@ -122,9 +122,16 @@ class ControllerArrays:
 
     @classmethod
     def build(
-        cls, config: Config, mode: Mode, position: float, auto_start: bool = True
+        cls,
+        config: Config,
+        mode: Mode,
+        position: float,
+        auto_start: bool = True,
+        hold_force: bool = False,
     ) -> ControllerArrays:
         """The controller at rest at ``position`` (mm), out of contact, before the start.
+
+        With ``hold_force`` the procedure stops at SETTLE and holds the contact force.
 
         Raises
         ------
@@ -139,7 +146,7 @@ class ControllerArrays:
         check_procedure_config(config)
         controller = Cascade.from_config(config)
         supervisor = Supervisor.from_config(config)
-        procedure = Procedure(config, int(mode), auto_start)
+        procedure = Procedure(config, int(mode), auto_start, hold_force)
         glue = np.zeros(N_GLUE)
         glue[GLUE.enable] = 1.0
         glue[GLUE.cutter_target] = config.cutter.in_tube_mm

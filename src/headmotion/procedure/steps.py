@@ -133,6 +133,7 @@ class ProcedureParams(NamedTuple):
 
     mode: int = 1  # the compensation mode engaged from the touch on
     auto_start: int = 1
+    hold_force: int = 1  # stop at SETTLE and hold the contact force (headmotion run --hold-force)
     standoff_settle: int = 1
     self_test: int = 1
     force_zero_max: int = 1
@@ -199,6 +200,7 @@ class ProcedureState(NamedTuple):
     test_target: int = 1  # target of the encoder test, then of the withdrawal, mm
     violation: int = 1  # the device's own success criteria were broken in (c)-(d)
     start_requested: int = 1
+    held: int = 1  # hold-force: the dwell has completed once
 
 
 PARAMS, N_PARAMS = packed(ProcedureParams)
@@ -212,6 +214,7 @@ class Procedure:
     config: Config
     mode: int
     auto_start: bool = True
+    hold_force: bool = False
 
     def params(self) -> NDArray[np.float64]:
         """The packed parameter vector."""
@@ -224,6 +227,7 @@ class Procedure:
         values = {
             "mode": self.mode,
             "auto_start": 1.0 if self.auto_start else 0.0,
+            "hold_force": 1.0 if self.hold_force else 0.0,
             "standoff_settle": samples(pr.standoff_settle_s),
             "self_test": samples(pr.self_test_s),
             "force_zero_max": pr.force_zero_max_n,
@@ -376,6 +380,7 @@ def procedure_step(
             s[STATE.elapsed] = 0.0
             s[STATE.pauses] = 0.0
             s[STATE.violation] = 0.0
+            s[STATE.held] = 0.0
             s[STATE.reason] = REASON_NONE
             s[STATE.released] = 0.0
             s[STATE.offset] = 0.0
@@ -429,8 +434,11 @@ def procedure_step(
         if step == INSERTION_DWELL and pause_alarm:
             pause(p, s, step)
         elif dwell_complete(p, s, force, p[PARAMS.dwell]):
-            go(s, MYRINGOTOMY if step == SETTLE else INSERTION)
-        elif elapsed >= p[PARAMS.settle_timeout]:
+            if step == SETTLE and p[PARAMS.hold_force] != 0.0:
+                s[STATE.held] = 1.0  # holding the force is the whole task: stay
+            else:
+                go(s, MYRINGOTOMY if step == SETTLE else INSERTION)
+        elif elapsed >= p[PARAMS.settle_timeout] and s[STATE.held] == 0.0:
             fail(s, REASON_NOT_SETTLED)
     elif step == MYRINGOTOMY:
         if pause_alarm:

@@ -36,17 +36,15 @@ from headmotion.config import Config
 from headmotion.control import cascade
 from headmotion.control.cascade import Mode
 from headmotion.layout import field_names, packed
-from headmotion.plant import cutter, faults, sensors, stage
-from headmotion.plant.contact import MembraneModel
-from headmotion.plant.cutter import CutterModel
-from headmotion.plant.faults import Fault, pack_faults
+from headmotion.plant import faults, stage
+from headmotion.plant.faults import Fault
 from headmotion.plant.head import PHASORS, HeadMotion, head_rotation
 from headmotion.plant.noise import stream_key
 from headmotion.procedure import steps
 from headmotion.procedure import supervisor as sup
 from headmotion.procedure.controller import GLUE, ControllerArrays, controller_sample
 from headmotion.sim import kernel, rig
-from headmotion.sim.scenario import plant_params
+from headmotion.sim.rig import RigArrays
 
 
 class Record(NamedTuple):
@@ -54,6 +52,7 @@ class Record(NamedTuple):
 
     t_s: int = 1
     x_mm: int = 1
+    encoder_mm: int = 1  # the position reading the controller got
     d_mm: int = 1
     force_measured_n: int = 1  # the reading as it arrived (NaN for faults that make it so)
     force_true_n: int = 1
@@ -325,6 +324,7 @@ def run_procedure(
             if row < n_record:
                 record[row, RECORD.t_s] = t
                 record[row, RECORD.x_mm] = position
+                record[row, RECORD.encoder_mm] = measured_position
                 record[row, RECORD.d_mm] = head
                 record[row, RECORD.force_measured_n] = reading if force_valid else math.nan
                 record[row, RECORD.force_true_n] = true_force
@@ -469,33 +469,23 @@ class ProcedureScenario:
         UserError
             When the procedure does not fit the config's safety limits, or ``mode`` is none.
         """
-        ts = config.simulation.control_period_s
-        membrane = MembraneModel.from_config(config)
-        head_p, head_samples = head_motion.program(ts)
-        position0 = float(head_motion.position(np.zeros(1))[0]) - config.procedure.initial_gap_mm
-        plant_s = np.zeros(kernel.N_PLANT_STATE)
-        plant_s[kernel.STAGE_STATE + stage.X] = position0
-        plant_s[kernel.CONTACT_STATE : kernel.N_PLANT_STATE] = membrane.initial_state(0.0)
-        plant_p = plant_params(config)
-        encoder = plant_p[kernel.ENCODER : kernel.N_PLANT_PARAMS]
-        measured = float(sensors.sensor_reading(encoder, position0, 0.0))
-        controller = ControllerArrays.build(config, mode, measured)
+        rig_arrays = RigArrays.build(config, head_motion, fault_list, seed)
+        controller = ControllerArrays.build(config, mode, rig_arrays.encoder_reading())
         masks = np.zeros(faults.MAX_FAULTS)
         for i, fault in enumerate(fault_list):
             masks[i] = sup.DETECTED_BY[fault.kind]
-        cutter_s = np.full(cutter.N_STATE, config.cutter.in_tube_mm)
         return cls(
             controller=controller,
-            plant_p=plant_p,
-            plant_s=plant_s,
-            cutter_p=CutterModel.from_config(config).params(),
-            cutter_s=cutter_s,
-            head_p=head_p,
-            head_samples=head_samples,
-            fault_p=pack_faults(list(fault_list), ts),
-            fault_s=np.zeros(faults.N_STATE),
+            plant_p=rig_arrays.plant_p,
+            plant_s=rig_arrays.plant_s,
+            cutter_p=rig_arrays.cutter_p,
+            cutter_s=rig_arrays.cutter_s,
+            head_p=rig_arrays.head_p,
+            head_samples=rig_arrays.head_samples,
+            fault_p=rig_arrays.fault_p,
+            fault_s=rig_arrays.fault_s,
             detect_masks=masks,
-            seed=config.simulation.seed if seed is None else seed,
+            seed=rig_arrays.seed,
             faults=tuple(fault_list),
         )
 

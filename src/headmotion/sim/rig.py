@@ -25,12 +25,66 @@ from numba import njit
 from numpy.typing import NDArray
 
 from headmotion.compiled import compiled_loop
-from headmotion.config import MAX_PLANT_SUBSTEPS
+from headmotion.config import MAX_PLANT_SUBSTEPS, Config
 from headmotion.plant import contact, cutter, faults, sensors, stage
-from headmotion.plant.head import PHASORS, head_advance, head_rotation, head_start
+from headmotion.plant.contact import MembraneModel
+from headmotion.plant.cutter import CutterModel
+from headmotion.plant.faults import Fault, pack_faults
+from headmotion.plant.head import PHASORS, HeadMotion, head_advance, head_rotation, head_start
 from headmotion.plant.noise import keyed_normal_pair, keyed_standard_normal
 from headmotion.sim import kernel
 from headmotion.sim.kernel import HEAD_RESYNC_STEPS
+from headmotion.sim.scenario import plant_params
+
+
+@dataclass
+class RigArrays:
+    """A rig's vectors: plant, CR mechanism, head program and fault list, as plain arrays."""
+
+    plant_p: NDArray[np.float64]
+    plant_s: NDArray[np.float64]
+    cutter_p: NDArray[np.float64]
+    cutter_s: NDArray[np.float64]
+    head_p: NDArray[np.float64]
+    head_samples: NDArray[np.float64]
+    fault_p: NDArray[np.float64]
+    fault_s: NDArray[np.float64]
+    seed: int
+
+    @classmethod
+    def build(
+        cls,
+        config: Config,
+        head_motion: HeadMotion,
+        fault_list: list[Fault] | tuple[Fault, ...] = (),
+        seed: int | None = None,
+    ) -> RigArrays:
+        """The rig at rest ``procedure.initial_gap_mm`` short of the membrane, the cutter in
+        the tube; the noise stream of ``seed`` (default ``simulation.seed``)."""
+        ts = config.simulation.control_period_s
+        head_p, head_samples = head_motion.program(ts)
+        position0 = float(head_motion.position(np.zeros(1))[0]) - config.procedure.initial_gap_mm
+        plant_s = np.zeros(kernel.N_PLANT_STATE)
+        plant_s[kernel.STAGE_STATE + stage.X] = position0
+        membrane = MembraneModel.from_config(config)
+        plant_s[kernel.CONTACT_STATE : kernel.N_PLANT_STATE] = membrane.initial_state(0.0)
+        return cls(
+            plant_p=plant_params(config),
+            plant_s=plant_s,
+            cutter_p=CutterModel.from_config(config).params(),
+            cutter_s=np.full(cutter.N_STATE, config.cutter.in_tube_mm),
+            head_p=head_p,
+            head_samples=head_samples,
+            fault_p=pack_faults(list(fault_list), ts),
+            fault_s=np.zeros(faults.N_STATE),
+            seed=config.simulation.seed if seed is None else seed,
+        )
+
+    def encoder_reading(self) -> float:
+        """The encoder's noise-free reading of the start position (mm)."""
+        encoder = self.plant_p[kernel.ENCODER : kernel.N_PLANT_PARAMS]
+        position = float(self.plant_s[kernel.STAGE_STATE + stage.X])
+        return float(sensors.sensor_reading(encoder, position, 0.0))
 
 
 @dataclass

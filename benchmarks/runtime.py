@@ -1,0 +1,475 @@
+"""The real-time runtime against ``headmotion device-sim`` on loopback, measured in one run.
+
+Measured:
+
+1. ``headmotion.runtime.loop.run_loop`` in this process, ``--hold-force``, mode force+dob, the
+   default configuration (Ts = 1 ms), for ``--duration`` s against ``headmotion device-sim``
+   in its own process on 127.0.0.1 (``UdpDevice``, the wire protocol over UDP): period jitter
+   (how late the loop woke for its absolute deadlines, p50/p99/max), overruns, packets lost,
+   late, duplicate, with a bad checksum or otherwise rejected, samples missed, and the
+   controller's CPU time per sample;
+2. the baseline in the same run: a plain ``time.sleep``-to-absolute-deadline loop at the same
+   rate, no work and no socket, for ``--sleep-duration`` s, its lateness measured as the
+   runtime measures its own; then the ratios runtime / plain sleep at p50 and p99.
+
+The run starts against a fresh device-sim up to ``--attempts`` times when the device does not
+answer the loop's first commands (``DeviceError``); failed starts are reported.
+
+Targets (issue: on this machine, without real-time privileges): 0 lost packets, p99 jitter
+≤ 250 µs, overruns ≤ 0.1 % of the periods. Real-time scheduling is asked for only with
+``--realtime``. The machine is shared: read the percentiles and the ratios, not one run's
+maximum.
+
+Usage::
+
+    python benchmarks/runtime.py [--duration 60] [--sleep-duration 10] [--realtime] [--spin]
+                                 [--port N] [--attempts 5] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import gc
+import json
+import math
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from typing import IO, Any
+
+import numpy as np
+
+from headmotion.config import Config, load_config
+from headmotion.control.cascade import MODE_LABELS, Mode
+from headmotion.runtime.device import DeviceError, UdpDevice
+from headmotion.runtime.loop import (
+    percentiles_us,
+    release_realtime,
+    request_realtime,
+    run_loop,
+    warm_up,
+)
+
+HOST = "127.0.0.1"
+MODE = Mode.FORCE_DOB
+STARTUP_TIMEOUT_S = 300.0  # device-sim compiles the rig on a cold numba cache
+STOP_TIMEOUT_S = 10.0
+DEVICE_SIM_SPARE_S = 600.0  # device-sim stops by itself this long after the run should end
+
+# the targets of the issue
+MAX_LOST_PACKETS = 0
+MAX_JITTER_P99_US = 250.0
+MAX_OVERRUN_PERCENT = 0.1
+
+
+class BenchmarkError(Exception):
+    """The measurement could not be made (device-sim did not start, the device went)."""
+
+
+def free_udp_port() -> int:
+    """A UDP port on loopback that nothing is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind((HOST, 0))
+        return int(probe.getsockname()[1])
+
+
+def parse_events(text: str) -> list[dict[str, Any]]:
+    """The JSON event lines device-sim printed (other lines are skipped)."""
+    events = []
+    for line in text.splitlines():
+        with contextlib.suppress(ValueError):
+            event = json.loads(line)
+            if isinstance(event, dict):
+                events.append(event)
+    return events
+
+
+@contextlib.contextmanager
+def device_sim(port: int, spin: bool, serve_s: float) -> Iterator[dict[str, Any]]:
+    """``python -m headmotion device-sim`` on ``port``, listening; stopped on the way out.
+
+    Yields a dict that gets ``"events"`` (every JSON line device-sim printed, its summary
+    last) once the process has stopped, however the block ends.
+    """
+    command = [
+        sys.executable,
+        "-m",
+        "headmotion",
+        "device-sim",
+        "--port",
+        str(port),
+        "--duration",
+        f"{serve_s:g}",
+    ]
+    if spin:
+        command.append("--spin")
+    info: dict[str, Any] = {"command": command, "events": []}
+    with tempfile.TemporaryFile() as errors:
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=errors)
+        assert process.stdout is not None
+        seen = b""
+        try:
+            seen = wait_listening(process, process.stdout, port, errors)
+            yield info
+        finally:
+            rest = stop(process)
+            info["events"] = parse_events((seen + rest).decode(errors="replace"))
+
+
+def wait_listening(
+    process: subprocess.Popen[bytes], stdout: IO[bytes], port: int, errors: IO[bytes]
+) -> bytes:
+    """Read device-sim's stdout until its ``listening`` event; what was read."""
+    fd = stdout.fileno()
+    seen = b""
+    give_up = time.monotonic() + STARTUP_TIMEOUT_S
+    while True:
+        for event in parse_events(seen.decode(errors="replace")):
+            if event.get("event") == "listening":
+                if event.get("port") != port:
+                    raise BenchmarkError(f"device-sim listens on {event.get('port')}, not {port}")
+                return seen
+        remaining = give_up - time.monotonic()
+        if remaining <= 0:
+            raise BenchmarkError(f"device-sim did not listen within {STARTUP_TIMEOUT_S:g} s")
+        ready, _, _ = select.select([fd], [], [], remaining)
+        chunk = os.read(fd, 65536) if ready else b""
+        if ready and not chunk:  # end of file: device-sim has exited
+            process.wait()
+            errors.seek(0)
+            message = errors.read().decode(errors="replace").strip().splitlines()
+            raise BenchmarkError(
+                f"device-sim exited with status {process.returncode} before listening"
+                + (f": {message[-1]}" if message else "")
+            )
+        seen += chunk
+
+
+def stop(process: subprocess.Popen[bytes]) -> bytes:
+    """SIGTERM (device-sim then prints its summary), SIGKILL if it lingers; the rest of its
+    stdout."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+    try:
+        rest, _ = process.communicate(timeout=STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        rest, _ = process.communicate()
+    return rest or b""
+
+
+def measure_runtime(config: Config, port: int, duration_s: float, realtime: bool) -> dict[str, Any]:
+    """``run_loop`` against the device-sim on ``port``: its numbers."""
+    link = UdpDevice(
+        (HOST, port),
+        config.simulation.control_period_s,
+        HOST,
+        answer_timeout_s=config.runtime.answer_timeout_s,
+    )
+    link.open()
+    try:
+        result = run_loop(link, config, MODE, True, duration_s, realtime=realtime)
+    finally:
+        link.close()
+    periods = result.samples + result.missed
+    packets = {
+        key: result.packets[key]
+        for key in ("lost", "late", "duplicate", "bad_checksum", "rejected")
+    }
+    return {
+        "samples": result.samples,
+        "missed": result.missed,
+        "periods": periods,
+        "overruns": result.overruns,
+        "overrun_percent": 100.0 * result.overruns / periods if periods else math.nan,
+        "jitter_us": result.jitter_us,
+        "compute_us": result.compute_us,
+        "packets": packets,
+        "final_state": result.final_state,
+        "success": result.success,
+        "reason": result.reason,
+        "realtime": {
+            "scheduler": result.realtime.scheduler,
+            "memory_lock": result.realtime.memory_lock,
+        },
+    }
+
+
+def measure_plain_sleep(config: Config, duration_s: float, realtime: bool) -> dict[str, Any]:
+    """``time.sleep`` to absolute deadlines ``t0 + k Ts``, nothing else: lateness and overruns
+    counted as ``run_loop`` counts them (|wake - deadline|; an overrun is a wake later than the
+    late margin, or an interval longer than a period plus the margin; a whole period lost
+    restarts the schedule), with the collector off as in the loop."""
+    period_ns = round(config.simulation.control_period_s * 1e9)
+    margin_ns = round(config.runtime.late_margin * period_ns)
+    periods = max(1, round(duration_s * 1e9 / period_ns))
+    lateness = np.zeros(periods)
+    granted = request_realtime() if realtime else None
+    gc.collect()
+    gc.disable()
+    overruns = 0
+    try:
+        start = time.monotonic_ns()
+        wake = start
+        for seq in range(1, periods + 1):
+            deadline = start + seq * period_ns
+            remaining = deadline - time.monotonic_ns()
+            if remaining > 0:
+                time.sleep(remaining * 1e-9)
+            previous_wake = wake
+            wake = time.monotonic_ns()
+            late = wake - deadline
+            lateness[seq - 1] = abs(late)
+            if late > margin_ns or wake - previous_wake > period_ns + margin_ns:
+                overruns += 1
+            if late > period_ns:
+                start += late
+    finally:
+        gc.enable()
+        if realtime:
+            release_realtime()
+    return {
+        "periods": periods,
+        "overruns": overruns,
+        "overrun_percent": 100.0 * overruns / periods,
+        "jitter_us": percentiles_us(lateness),
+        "realtime": {
+            "scheduler": granted.scheduler if granted else "not requested",
+            "memory_lock": granted.memory_lock if granted else "not requested",
+        },
+    }
+
+
+def ratio(numerator: float, denominator: float) -> float | None:
+    """numerator / denominator, or None when it is not a number."""
+    if not (math.isfinite(numerator) and math.isfinite(denominator)) or denominator <= 0.0:
+        return None
+    return numerator / denominator
+
+
+def targets(runtime: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The issue's targets against the runtime's numbers."""
+    lost = runtime["packets"]["lost"]
+    p99 = runtime["jitter_us"]["p99"]
+    overrun = runtime["overrun_percent"]
+    return {
+        "lost_packets": {"limit": MAX_LOST_PACKETS, "measured": lost, "passed": lost == 0},
+        "jitter_p99_us": {
+            "limit": MAX_JITTER_P99_US,
+            "measured": p99,
+            "passed": bool(p99 <= MAX_JITTER_P99_US),
+        },
+        "overrun_percent": {
+            "limit": MAX_OVERRUN_PERCENT,
+            "measured": overrun,
+            "passed": bool(overrun <= MAX_OVERRUN_PERCENT),
+        },
+    }
+
+
+def device_summary(events: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """device-sim's summary event, if it printed one."""
+    summaries = [event for event in events if event.get("event") == "summary"]
+    return summaries[-1] if summaries else None
+
+
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """Both measurements; the numbers."""
+    config = load_config()
+    load_before = os.getloadavg()
+    began = time.monotonic()
+    plain = measure_plain_sleep(config, args.sleep_duration, args.realtime)
+    warm_up(config, MODE)  # the controller compiled (or loaded) before the device is opened
+    serve_s = args.duration + config.runtime.end_timeout_s + DEVICE_SIM_SPARE_S
+    failures: list[str] = []
+    while True:
+        # a fresh device-sim each attempt: one paired with a controller that never enabled
+        # the drive does not take another
+        port = args.port or free_udp_port()
+        try:
+            with device_sim(port, args.spin, serve_s) as sim:
+                runtime = measure_runtime(config, port, args.duration, args.realtime)
+            break
+        except DeviceError as exc:
+            failures.append(str(exc))
+            if len(failures) >= args.attempts:
+                raise BenchmarkError(
+                    f"the runtime did not start against device-sim in {len(failures)} "
+                    f"attempt{'s' if len(failures) > 1 else ''}: " + "; ".join(failures)
+                ) from None
+    checked = targets(runtime)
+    return {
+        "duration_s": args.duration,
+        "sleep_duration_s": args.sleep_duration,
+        "control_period_s": config.simulation.control_period_s,
+        "mode": MODE_LABELS[MODE],
+        "cpus": os.cpu_count(),
+        "load_average_1min": [load_before[0], os.getloadavg()[0]],
+        "device_sim": {
+            "port": port,
+            "spin": args.spin,
+            "summary": device_summary(sim["events"]),
+            "failed_starts": failures,
+        },
+        "runtime": runtime,
+        "plain_sleep": plain,
+        "jitter_ratio_p50": ratio(runtime["jitter_us"]["p50"], plain["jitter_us"]["p50"]),
+        "jitter_ratio_p99": ratio(runtime["jitter_us"]["p99"], plain["jitter_us"]["p99"]),
+        "targets": checked,
+        "targets_passed": all(target["passed"] for target in checked.values()),
+        "seconds": time.monotonic() - began,
+    }
+
+
+def print_report(results: dict[str, Any]) -> None:
+    """The human-readable report."""
+    runtime, plain = results["runtime"], results["plain_sleep"]
+    sim = results["device_sim"]
+    rate_hz = 1.0 / results["control_period_s"]
+    print(
+        f"headmotion runtime benchmark: run_loop --hold-force, mode {results['mode']}, default "
+        f"config, {rate_hz:g} Hz, against device-sim on {HOST}:{sim['port']}"
+        + (" (--spin)" if sim["spin"] else "")
+    )
+    print(
+        f"  {results['cpus']} CPUs, 1-min load average {results['load_average_1min'][0]:.2f} "
+        f"before, {results['load_average_1min'][1]:.2f} after"
+    )
+    print(f"  realtime: {runtime['realtime']['scheduler']}; {runtime['realtime']['memory_lock']}")
+    print()
+
+    def jitter_row(label: str, jitter: dict[str, float], note: str) -> None:
+        print(
+            f"  {label:<30} {jitter['p50']:9.1f} {jitter['p99']:9.1f} {jitter['max']:10.1f}   "
+            f"{note}"
+        )
+
+    print("Period jitter: how late the loop woke for its deadline, |wake - deadline| (µs)")
+    print(f"  {'':<30} {'p50':>9} {'p99':>9} {'max':>10}")
+    jitter_row(
+        f"runtime, {results['duration_s']:g} s",
+        runtime["jitter_us"],
+        f"overruns {runtime['overruns']} of {runtime['periods']} periods "
+        f"({runtime['overrun_percent']:.3f} %)",
+    )
+    jitter_row(
+        f"plain time.sleep, {results['sleep_duration_s']:g} s",
+        plain["jitter_us"],
+        f"overruns {plain['overruns']} of {plain['periods']} periods "
+        f"({plain['overrun_percent']:.3f} %)",
+    )
+
+    def times(value: float | None) -> str:
+        return "null" if value is None else f"{value:.2f}x"
+
+    print(
+        f"  {'ratio runtime / plain sleep':<30} {times(results['jitter_ratio_p50']):>9} "
+        f"{times(results['jitter_ratio_p99']):>9}"
+    )
+    print()
+    packets = runtime["packets"]
+    print(
+        "Packets: "
+        + ", ".join(f"{name} {value}" for name, value in packets.items())
+        + f"; samples {runtime['samples']}, missed {runtime['missed']}"
+    )
+    summary = sim["summary"]
+    if summary is not None:
+        print(
+            f"  device-sim: {summary['periods']} periods, {summary['command_misses']} commands "
+            f"a whole period late, {summary['packets']['received']} packets received"
+        )
+    compute = runtime["compute_us"]
+    print(
+        f"Controller CPU time per sample (thread time): p50 {compute['p50']:.1f} µs, "
+        f"p99 {compute['p99']:.1f} µs, max {compute['max']:.1f} µs"
+    )
+    verdict = "held the force" if runtime["success"] else "did not hold the force"
+    print(f"Procedure: {verdict}; final state {runtime['final_state']} ({runtime['reason']})")
+    print()
+    print("Targets (issue: this machine, no real-time privileges)")
+    labels = {
+        "lost_packets": ("lost packets", "{:d}", "= {:d}"),
+        "jitter_p99_us": ("p99 period jitter (µs)", "{:.1f}", "≤ {:g}"),
+        "overrun_percent": ("overruns (% of periods)", "{:.3f}", "≤ {:g}"),
+    }
+    for key, target in results["targets"].items():
+        label, value, limit = labels[key]
+        print(
+            f"  {label:<30} {value.format(target['measured']):>9}   "
+            f"{limit.format(target['limit']):<8} {'PASS' if target['passed'] else 'FAIL'}"
+        )
+    print(f"\nThis run took {results['seconds']:.0f} s.")
+
+
+def positive(text: str) -> float:
+    """A positive finite number of seconds."""
+    value = float(text)
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a positive number of seconds")
+    return value
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; exit status 1 when it could not be measured."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--duration", type=positive, default=60.0, help="runtime run, s (default 60)"
+    )
+    parser.add_argument(
+        "--sleep-duration",
+        type=positive,
+        default=10.0,
+        help="plain time.sleep loop, s (default 10)",
+    )
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        help="ask for SCHED_FIFO and mlockall (default: normal scheduling)",
+    )
+    parser.add_argument(
+        "--spin", action="store_true", help="device-sim polls its socket (one busy core)"
+    )
+    parser.add_argument(
+        "--port", type=int, default=0, help="device-sim's UDP port (default: a free one)"
+    )
+    parser.add_argument(
+        "--attempts",
+        type=int,
+        default=5,
+        help="start the run against a fresh device-sim up to this many times when the device "
+        "does not answer the first commands (default 5; failed starts are reported)",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+    args = parser.parse_args(argv)
+    if args.attempts < 1:
+        parser.error("--attempts: at least 1")
+    # a SIGTERM unwinds like Ctrl-C, so device-sim is stopped on the way out
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
+    try:
+        if args.json:
+            # keep stdout for the JSON object alone, whatever the libraries print
+            with contextlib.redirect_stdout(sys.stderr):
+                results = measure(args)
+            print(json.dumps(results))
+        else:
+            results = measure(args)
+            print_report(results)
+    except BenchmarkError as exc:
+        print(f"runtime benchmark: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("runtime benchmark: interrupted (device-sim stopped)", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,413 @@
+"""The runtime against a device: ``device-sim``, ``run`` and ``log``."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from headmotion.cli.app import (
+    ConfigOption,
+    JsonOption,
+    PresetOption,
+    app,
+    positive_number,
+    stderr,
+    stdout_console,
+)
+from headmotion.cli.procedure import HeadMotionOption, ModeOption, compensation_mode
+from headmotion.config import load_config
+from headmotion.errors import UserError
+
+log_app = typer.Typer(no_args_is_help=True, help="Read the logs of headmotion run.")
+app.add_typer(log_app, name="log")
+
+BindOption = Annotated[
+    str,
+    typer.Option(
+        "--bind",
+        help="Address to bind (default 127.0.0.1). Any other needs --key-file.",
+    ),
+]
+KeyOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--key-file", help="Shared key: every packet carries an HMAC-SHA256 tag.", dir_okay=False
+    ),
+]
+LOOPBACK = "127.0.0.1"
+
+
+def read_key(bind: str, key_file: Path | None) -> bytes | None:
+    """The shared key; required, with a warning, off loopback.
+
+    Raises
+    ------
+    UserError
+        For a non-loopback address without a key, or a key file that cannot be read or is
+        shorter than 16 bytes.
+    """
+    key = None
+    if key_file is not None:
+        try:
+            key = key_file.read_bytes().strip()
+        except OSError as exc:
+            raise UserError(f"--key-file {key_file}: cannot read it ({exc.strerror})") from None
+        if len(key) < 16:
+            raise UserError(
+                f"--key-file {key_file}: the key has {len(key)} bytes; at least 16 are needed"
+            )
+    if bind != LOOPBACK:
+        if key is None:
+            raise UserError(
+                f"--bind {bind}: off loopback every packet must be signed; give --key-file"
+            )
+        stderr.print(
+            f"[yellow]warning:[/yellow] listening on {bind}, not loopback: packets are signed "
+            "with the shared key, but anyone on that network can see them"
+        )
+    return key
+
+
+@app.command("device-sim")
+def device_sim(
+    port: Annotated[str, typer.Option("--port", help="UDP port to listen on.")],
+    head_motion: HeadMotionOption = None,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option("--fault", help="KIND@TIME_S[:MAGNITUDE] on the device side, repeatable."),
+    ] = None,
+    duration: Annotated[
+        str | None, typer.Option("--duration", help="Stop after this many s.")
+    ] = None,
+    bind: BindOption = LOOPBACK,
+    key_file: KeyOption = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Noise seed.")] = None,
+    spin: Annotated[
+        bool,
+        typer.Option(
+            "--spin/--no-spin",
+            help="Poll for commands instead of sleeping: one busy core, answers within µs.",
+        ),
+    ] = False,
+    realtime: Annotated[
+        bool,
+        typer.Option(
+            "--realtime/--no-realtime",
+            help="Ask for SCHED_FIFO and mlockall (off by default: on a 2-core machine two "
+            "real-time processes starve each other's helper threads).",
+        ),
+    ] = False,
+    preset: PresetOption = None,
+    config: ConfigOption = None,
+) -> None:
+    """Serve the simulated rig in real time over the wire protocol (see docs/runtime.md)."""
+    from headmotion.plant.faults import parse_fault
+    from headmotion.plant.head import parse_head_motion
+    from headmotion.runtime.devicesim import DeviceSim, print_json
+    from headmotion.runtime.loop import request_realtime
+
+    try:
+        number = int(port)
+    except ValueError:
+        raise UserError(f"--port {port!r}: not a whole number") from None
+    if not 0 <= number < 65536:
+        raise UserError(f"--port {number}: must be from 0 to 65535 (0: any free port)")
+    seconds = positive_number("--duration", duration) if duration is not None else None
+    key = read_key(bind, key_file)
+    settings = load_config(preset=preset, path=config)
+    motion = parse_head_motion(head_motion or settings.procedure.head_motion)
+    faults = [parse_fault(spec, settings) for spec in fault or []]
+    try:
+        sim = DeviceSim(settings, motion, faults, number, bind, key, seed, spin=spin)
+    except OSError as exc:
+        raise UserError(
+            f"--port {number} on {bind}: cannot listen there ({exc.strerror})"
+        ) from None
+
+    def stop(*_: Any) -> None:
+        sim.stop.set()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    granted = request_realtime() if realtime else None
+    if granted is not None:
+        print_json(
+            {
+                "event": "realtime",
+                "scheduler": granted.scheduler,
+                "memory_lock": granted.memory_lock,
+            }
+        )
+    try:
+        sim.serve(seconds)
+    finally:
+        sim.close()
+
+
+@app.command()
+def run(
+    device: Annotated[str, typer.Option("--device", help="udp://HOST:PORT of the device.")],
+    procedure: Annotated[
+        bool, typer.Option("--procedure", help="Run the whole procedure.")
+    ] = False,
+    hold_force: Annotated[
+        bool, typer.Option("--hold-force", help="Touch, then hold the contact force.")
+    ] = False,
+    mode: ModeOption = "force+dob",
+    duration: Annotated[
+        str | None, typer.Option("--duration", help="Longest run, s (default: the procedure's).")
+    ] = None,
+    log: Annotated[Path | None, typer.Option("--log", help="Log folder.", file_okay=False)] = None,
+    bind: BindOption = LOOPBACK,
+    key_file: KeyOption = None,
+    realtime: Annotated[
+        bool, typer.Option("--realtime/--no-realtime", help="Ask for SCHED_FIFO and mlockall.")
+    ] = True,
+    preset: PresetOption = None,
+    config: ConfigOption = None,
+    json_output: JsonOption = False,
+) -> None:
+    """Run the controller, supervisor and procedure against a device at the control rate."""
+    from headmotion.procedure.controller import check_procedure_config
+    from headmotion.runtime.device import UdpDevice, parse_device_url
+    from headmotion.runtime.logs import RunLog
+    from headmotion.runtime.loop import RequestSource, Status, run_loop, warm_up
+
+    if procedure == hold_force:
+        raise UserError("run: give exactly one of --procedure and --hold-force")
+    selected = compensation_mode(mode)
+    address = parse_device_url(device)
+    seconds = positive_number("--duration", duration) if duration is not None else None
+    if hold_force and seconds is None:
+        raise UserError("--hold-force needs --duration (how long to hold the force)")
+    key = read_key(bind, key_file)
+    settings = load_config(preset=preset, path=config)
+    check_procedure_config(settings)
+    runtime = settings.runtime
+    run_log = (
+        RunLog(
+            log, settings, runtime.log_ring_samples, runtime.log_flush_s, runtime.log_reserve_bytes
+        )
+        if log is not None
+        else None
+    )
+    requests = RequestSource()
+    status = Status()
+    try:
+        link = UdpDevice(
+            address, settings.simulation.control_period_s, bind, key, runtime.answer_timeout_s
+        )
+        link.open()  # first, so that an absent device is one line at once
+        stderr.print("preparing the controller (compiled once, then cached)...")
+        warm_up(settings, selected)
+        if run_log is not None:
+            run_log.event(
+                0.0,
+                "run",
+                "start",
+                "",
+                json.dumps({"device": device, "mode": selected.label, "hold_force": hold_force}),
+            )
+        watcher = _StatusLine(status, settings, json_output)
+        watcher.start()
+        try:
+            result = run_loop(
+                link,
+                settings,
+                selected,
+                hold_force,
+                seconds,
+                run_log,
+                status,
+                requests,
+                realtime=realtime,
+            )
+        finally:
+            watcher.stop()
+            link.close()
+    finally:
+        if run_log is not None:
+            run_log.event(0.0, "run", "end")
+            run_log.close()
+    summary = result.summary()
+    if json_output:
+        typer.echo(json.dumps(summary))
+        return
+    console = stdout_console()
+    console.print(f"Realtime: {result.realtime.scheduler}; {result.realtime.memory_lock}.")
+    jitter = result.jitter_us
+    console.print(
+        f"{result.samples} samples, {result.missed} missed, {result.overruns} overruns; period "
+        f"jitter p50 {jitter['p50']:.0f} µs, p99 {jitter['p99']:.0f} µs, "
+        f"max {jitter['max']:.0f} µs; controller CPU p50 {result.compute_us['p50']:.1f} µs "
+        "per sample."
+    )
+    packets = summary["packets"]
+    console.print("packets: " + ", ".join(f"{name} {value}" for name, value in packets.items()))
+    table = Table(title="Events", title_justify="left")
+    for column in ("t (s)", "kind", "state", "alarm"):
+        table.add_column(column)
+    for event in result.events:
+        table.add_row(f"{event['t_s']:.3f}", event["kind"], event["state"], event["alarm"])
+    console.print(table)
+    verdict = "[green]SUCCESS[/green]" if result.success else "[red]FAILED[/red]"
+    console.print(f"{verdict}: {result.reason}. Final state {result.final_state}.")
+    if log is not None:
+        console.print(f"Logged to {log} (headmotion log summary {log}).")
+
+
+class _StatusLine:
+    """A one-line status on stderr, refreshed from the loop's values by its own thread."""
+
+    def __init__(self, status: Any, settings: Any, quiet: bool) -> None:
+        self.status = status
+        self.interval = settings.runtime.status_interval_s
+        self.quiet = quiet or not stderr.is_terminal
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        if not self.quiet:
+            self._thread.start()
+
+    def _run(self) -> None:
+        from rich.live import Live
+        from rich.text import Text
+
+        from headmotion.procedure import steps
+        from headmotion.procedure import supervisor as sup
+
+        with Live(console=stderr, refresh_per_second=1.0 / self.interval, transient=True) as live:
+            while not self._stop.wait(self.interval):
+                values = self.status.values
+                state = steps.STATE_NAMES[int(values[1])]
+                mode = sup.MODE_NAMES[int(values[2])]
+                live.update(
+                    Text(
+                        f"{int(values[0])} samples | {state} | {mode} | F {values[3]:.4f} N | "
+                        f"worst lateness {values[4]:.0f} µs | lost {int(values[5])}"
+                    )
+                )
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+
+
+LogPath = Annotated[
+    Path, typer.Argument(help="A --log folder of headmotion run, or its .mcap file.")
+]
+
+
+def _log_directory(path: Path) -> tuple[Path, Path]:
+    from headmotion.runtime.logs import TIMESERIES
+
+    if path.is_dir():
+        return path, path / TIMESERIES
+    return path.parent, path
+
+
+@log_app.command("summary")
+def log_summary(path: LogPath, json_output: JsonOption = False) -> None:
+    """What a run logged: samples, time, events, flushes, config hash and versions."""
+    from headmotion.runtime.logs import ROW, read_events, read_samples, reserved_events
+
+    directory, mcap_path = _log_directory(path)
+    run, events, flushes = read_events(directory)
+    recovered = read_samples(mcap_path)
+    rows = recovered.rows
+    reserved = list(reserved_events(directory))
+    document = {
+        "samples": len(rows),
+        "complete": recovered.complete,
+        "t_s": [float(rows[0, ROW.t_s]), float(rows[-1, ROW.t_s])] if len(rows) else None,
+        "events": [
+            dict(zip(("t_s", "kind", "state", "alarm", "detail"), e, strict=True)) for e in events
+        ],
+        "flushes": len(flushes),
+        "flushed_samples": flushes[-1][0] if flushes else 0,
+        "config_sha256": run.get("config_sha256"),
+        "versions": json.loads(run.get("versions", "{}")),
+        "started": run.get("started"),
+        "reserved_events": reserved,
+    }
+    if json_output:
+        typer.echo(json.dumps(document))
+        return
+    console = stdout_console()
+    span = document["t_s"]
+    console.print(
+        f"{directory}: {len(rows)} samples"
+        + (f" over {span[0]:.3f}-{span[1]:.3f} s" if span else "")
+        + ("" if recovered.complete else " (torn file: read up to its last complete record)")
+    )
+    console.print(f"config sha256 {document['config_sha256']}, started {document['started']}")
+    console.print("versions: " + ", ".join(f"{k} {v}" for k, v in document["versions"].items()))
+    console.print(
+        f"{document['flushes']} flushes, {document['flushed_samples']} samples on disk at the last"
+    )
+    table = Table(title="Events", title_justify="left")
+    for column in ("t (s)", "kind", "state", "alarm", "detail"):
+        table.add_column(column)
+    for event in document["events"]:
+        table.add_row(
+            f"{event['t_s']:.3f}", event["kind"], event["state"], event["alarm"], event["detail"]
+        )
+    console.print(table)
+    if reserved:
+        console.print(
+            f"[red]{len(reserved)} safety events in the reserved space (the disk was full)[/red]"
+        )
+
+
+@log_app.command("export")
+def log_export(
+    path: LogPath,
+    out: Annotated[Path, typer.Option("--out", help="Output file: .parquet or .csv.")],
+) -> None:
+    """Write a run's time series as Parquet or CSV."""
+    from headmotion.io import check_timeseries_path, write_timeseries
+    from headmotion.runtime.logs import ROW_FIELDS, read_samples
+
+    check_timeseries_path(out)
+    _, mcap_path = _log_directory(path)
+    recovered = read_samples(mcap_path)
+    write_timeseries(out, ROW_FIELDS, recovered.rows)
+    stdout_console().print(f"Wrote {len(recovered.rows)} samples to {out}.")
+
+
+@log_app.command("recover")
+def log_recover(
+    path: LogPath,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Repaired file (default: NAME.recovered.mcap).")
+    ] = None,
+    json_output: JsonOption = False,
+) -> None:
+    """Read a torn MCAP up to its last complete record and write a complete file."""
+    from headmotion.runtime.logs import ROW, read_samples, write_samples_mcap
+
+    _, mcap_path = _log_directory(path)
+    recovered = read_samples(mcap_path)
+    target = out if out is not None else mcap_path.with_suffix(".recovered.mcap")
+    write_samples_mcap(target, recovered.rows)
+    rows = recovered.rows
+    document = {
+        "samples": len(rows),
+        "complete": recovered.complete,
+        "last_t_s": float(rows[-1, ROW.t_s]) if len(rows) else None,
+        "error": recovered.error,
+        "out": str(target),
+    }
+    if json_output:
+        typer.echo(json.dumps(document))
+        return
+    state = "complete" if recovered.complete else f"torn ({recovered.error})"
+    stdout_console().print(f"{mcap_path}: {state}; {len(rows)} samples recovered into {target}.")

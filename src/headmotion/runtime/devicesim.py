@@ -1,0 +1,436 @@
+"""``headmotion device-sim``: the simulated rig, served in real time over the wire protocol.
+
+It is the device side of a bench run, in its own process: the stage, membrane, head motion,
+sensors and cutter of :mod:`headmotion.sim.rig` (the simulator's compiled plant). Each valid
+COMMAND from the controller it paired with advances the rig one control period (more when it
+came a whole period late: the drive held the previous command through the ticks it missed) and
+is answered with the next SAMPLE.
+
+* **Pairing.** The first valid HELLO pairs the device with its sender; datagrams from any other
+  address are counted (``unknown_peer``) and ignored. After its watchdog has tripped the device
+  accepts a HELLO from a new controller.
+* **Commands** must come from the paired peer, carry the key's tag when a key is set, and hold a
+  finite voltage within the stage's command limit; any other is counted and not applied.
+* **Watchdog.** Armed by the first valid command that enables the drive; with no valid
+  command for ``runtime.watchdog_ms`` after it, the drive retracts by itself:
+  ``runtime.watchdog_retract_v`` away from the patient until it has backed
+  ``runtime.watchdog_retract_mm``, then the drive is off; the rig then runs on its own clock.
+  It reports the trip and the retract on stdout.
+* **Faults** (``--fault``) are injected here, on the device side: the sensor faults, the
+  stall and the startle by the rig itself, a dropout as a force sample flagged missing, and an
+  overrun as samples not sent for that long.
+
+Everything it reports goes to stdout as one JSON object per line (``"event"``: listening,
+paired, watchdog, retracted, summary).
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from headmotion.config import Config
+from headmotion.plant import faults as fault_kinds
+from headmotion.plant import stage
+from headmotion.plant.faults import Fault
+from headmotion.plant.head import HeadMotion
+from headmotion.plant.noise import stream_key
+from headmotion.runtime import protocol as wire
+from headmotion.runtime.device import PacketCounts
+from headmotion.sim import kernel
+from headmotion.sim.rig import RigArrays, RigScratch, rig_period
+
+FIELD = wire.FIELD
+MAX_DATAGRAMS_PER_WAKE = 64
+
+
+def print_json(event: dict[str, Any]) -> None:
+    """One JSON object per line on stdout, flushed."""
+    sys.stdout.write(json.dumps(event) + "\n")
+    sys.stdout.flush()
+
+
+class DeviceSim:
+    """The simulated device (see the module notes).
+
+    Parameters
+    ----------
+    config, head_motion, fault_list, seed
+        The rig: plant and sensors of ``config``, the head motion, device-side faults, noise.
+    port, bind
+        Where to listen (``bind`` 127.0.0.1 unless a key is given).
+    key
+        Shared key for HMAC-SHA256 tags on every packet, or None.
+    report
+        Where the JSON event lines go.
+    spin
+        Poll the socket instead of sleeping in it (a busy core, answers within microseconds).
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        head_motion: HeadMotion,
+        fault_list: list[Fault] | tuple[Fault, ...] = (),
+        port: int = 0,
+        bind: str = "127.0.0.1",
+        key: bytes | None = None,
+        seed: int | None = None,
+        report: Callable[[dict[str, Any]], None] = print_json,
+        spin: bool = False,
+    ) -> None:
+        self.config = config
+        self.spin = spin
+        self.rig = RigArrays.build(config, head_motion, fault_list, seed)
+        self.scratch = RigScratch.for_program(self.rig.plant_p, self.rig.head_p)
+        self.noise_key = stream_key(self.rig.seed)
+        self.key = key
+        self.report = report
+        self.period_ns = round(config.simulation.control_period_s * 1e9)
+        self.counts = PacketCounts()
+        self.invalid_commands = 0
+        self.send_errors = 0
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.bind((bind, port))
+        self.port = self.socket.getsockname()[1]
+        self.stop = threading.Event()
+        self._rx, self._rx_words = wire.packet_buffer()
+        self._tx, self._tx_words = wire.packet_buffer()
+        self._fields = np.zeros(wire.N_FIELDS)
+        self._out = np.zeros(5)
+        self.peer: tuple[str, int] | None = None
+        self.command = 0.0
+        self.cutter_target = config.cutter.in_tube_mm
+        self.enable = False
+        self.last_valid_ns = 0
+        self.tripped = False
+        self.commanded = False  # the watchdog arms at the first command that enables the drive
+        self.last_seq = 0
+        self.schedule_ns = 0  # when the next command is due (0: not yet set)
+        self.applied = 0.0
+        self.command_misses = 0
+        self.hold_until = -1
+        self.k = 0
+        self.trip_position = math.nan
+        self.retracted = False
+        self.start_ns = time.monotonic_ns()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load) the rig before listening, on copies: the first period is on time."""
+        rig = self.rig
+        scratch = RigScratch.for_program(rig.plant_p, rig.head_p)
+        rig_period(
+            rig.plant_p,
+            rig.plant_s.copy(),
+            rig.cutter_p,
+            rig.cutter_s.copy(),
+            rig.head_p,
+            rig.head_samples,
+            rig.fault_p,
+            rig.fault_s.copy(),
+            scratch.phasor,
+            scratch.rotation,
+            scratch.loads,
+            self.noise_key,
+            0,
+            0.0,
+            self.cutter_target,
+            np.zeros(5),
+        )
+        wire.decode(self._rx, self._rx_words, 0, False, self._fields)
+        wire.encode(self._tx, self._tx_words, wire.HELLO, 0, 0, 0.0, 0.0, 0.0, 0)
+        fault_kinds.late_steps(rig.fault_p, 0, self.config.simulation.control_period_s)
+
+    def _send(self, n: int) -> None:
+        if self.peer is None:
+            return
+        if self.key is not None:
+            n = wire.add_tag(self._tx, n, self.key)
+        try:
+            self.socket.sendto(self._tx[:n], self.peer)  # type: ignore[call-overload]  # numpy buffer
+        except OSError:
+            self.send_errors += 1  # the controller is gone: the watchdog will act
+
+    def _now(self) -> int:
+        return time.monotonic_ns() - self.start_ns
+
+    def _wait(self, deadline_ns: int) -> None:
+        """Sleep to ``deadline_ns`` (ns resolution; a socket timeout rounds to whole ms)."""
+        remaining = deadline_ns - time.monotonic_ns()
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+
+    def _receive(self, deadline_ns: int) -> None:
+        """Wait for a datagram until ``deadline_ns``, then take every one waiting.
+
+        With ``spin`` the wait polls the socket instead of sleeping in it: a core is kept
+        busy, but the answer leaves within microseconds, as a rig's firmware would answer.
+        """
+        first = True
+        for _ in range(MAX_DATAGRAMS_PER_WAKE):  # a flood cannot keep the rig from its periods
+            if first and self.spin:
+                self.socket.setblocking(False)
+                while True:
+                    try:
+                        n, address = self.socket.recvfrom_into(self._rx)  # type: ignore[arg-type]
+                        break
+                    except BlockingIOError:
+                        if time.monotonic_ns() >= deadline_ns:
+                            return
+                    except OSError:
+                        continue
+                first = False
+            else:
+                if first:
+                    remaining = deadline_ns - time.monotonic_ns()
+                    self.socket.settimeout(remaining * 1e-9 if remaining > 0 else 0.0)
+                    first = False
+                else:
+                    self.socket.setblocking(False)
+                try:
+                    n, address = self.socket.recvfrom_into(self._rx)  # type: ignore[arg-type]
+                except (BlockingIOError, TimeoutError):
+                    return
+                except OSError:
+                    continue
+            self.counts.received += 1
+            keyed = self.key is not None
+            status = int(wire.decode(self._rx, self._rx_words, n, keyed, self._fields))
+            if status == wire.OK and keyed and not wire.verify_tag(self._rx, n, self.key or b""):
+                status = wire.BAD_KEY
+            if status != wire.OK:
+                self.counts.count_status(status)
+                continue
+            kind = int(self._fields[FIELD.kind])
+            if self.peer is None or (self.tripped and kind == wire.HELLO and address != self.peer):
+                if kind == wire.HELLO:
+                    self._pair(address)
+                else:
+                    self.counts.unknown_peer += 1
+                continue
+            if address != self.peer:
+                self.counts.unknown_peer += 1
+                continue
+            if kind == wire.HELLO:
+                self._answer_hello()
+            elif kind == wire.COMMAND:
+                self._take_command()
+            else:
+                self.counts.malformed += 1
+
+    def _pair(self, address: tuple[str, int]) -> None:
+        self.peer = address
+        self.tripped = False
+        self.commanded = False
+        self.retracted = False
+        self.schedule_ns = 0
+        self.last_valid_ns = time.monotonic_ns()
+        self.report(
+            {"event": "paired", "peer": f"{address[0]}:{address[1]}", "t_s": self._now() * 1e-9}
+        )
+        self._answer_hello()
+
+    def _answer_hello(self) -> None:
+        n = wire.encode(
+            self._tx, self._tx_words, wire.HELLO, 0, self._now(), self.period_ns, 0, 0, 0
+        )
+        self._send(int(n))
+
+    def _take_command(self) -> None:
+        stage_v = float(self._fields[FIELD.a])
+        cutter_target = float(self._fields[FIELD.b])
+        limit = self.config.stage.command_limit_v
+        if not (math.isfinite(stage_v) and abs(stage_v) <= limit and math.isfinite(cutter_target)):
+            self.invalid_commands += 1
+            self.counts.malformed += 1
+            return
+        self.counts.used += 1
+        if self.tripped:  # the watchdog holds the drive until a new pairing
+            return
+        now = time.monotonic_ns()
+        self.command = stage_v
+        self.cutter_target = cutter_target
+        self.enable = bool(int(self._fields[FIELD.flags]) & wire.ENABLE)
+        self.last_valid_ns = now
+        self.commanded = self.commanded or self.enable  # armed once the drive is enabled
+        self.last_seq = int(self._fields[FIELD.seq])
+        self._answer(now)
+
+    def _answer(self, now: int) -> None:
+        """Advance the rig one period and answer with a sample.
+
+        The device keeps a period schedule, set by the first command: a command is due one
+        period after the one before. One that comes a whole period or more after it was due
+        finds the drive having held the previous command through the ticks it missed: those
+        periods run with it first, and the sample says so. Earlier arrivals move the schedule
+        earlier, so it follows the controller's best timing, not its first packet's. Until the
+        drive is first enabled, nothing can be missed: each command sets the schedule afresh.
+        (Once enabled, a gap beyond the watchdog's time trips it instead.)
+        """
+        if self.schedule_ns == 0 or now < self.schedule_ns or not self.commanded:
+            self.schedule_ns = now  # before the drive is first enabled the schedule is free
+        held = (now - self.schedule_ns) // self.period_ns
+        self.schedule_ns += (held + 1) * self.period_ns
+        for _ in range(held):
+            self._period(self.applied)
+        self.applied = self._drive(float(self.rig.plant_s[kernel.STAGE_STATE + stage.X]), now)
+        late = int(
+            fault_kinds.late_steps(
+                self.rig.fault_p, self.k, self.config.simulation.control_period_s
+            )
+        )
+        if late > 0:
+            self.hold_until = self.k + late
+        self._period(self.applied if self.k > 0 else 0.0)
+        self.command_misses += held
+        self._reply(self.last_seq, held > 0)
+
+    def _drive(self, position: float, now_ns: int) -> float:
+        """The command applied this period: the controller's, or the watchdog's retract."""
+        watchdog_ns = self.config.runtime.watchdog_ms * 1e6
+        armed = self.commanded and not self.tripped
+        if armed and now_ns - self.last_valid_ns > watchdog_ns:
+            self.tripped = True
+            self.trip_position = position
+            self.report(
+                {
+                    "event": "watchdog",
+                    "t_s": self._now() * 1e-9,
+                    "since_command_ms": (now_ns - self.last_valid_ns) * 1e-6,
+                    "position_mm": position,
+                }
+            )
+        if not self.tripped:
+            return self.command if self.enable else 0.0
+        if self.retracted:
+            return 0.0
+        if position <= self.trip_position - self.config.runtime.watchdog_retract_mm:
+            self.retracted = True
+            self.report(
+                {
+                    "event": "retracted",
+                    "t_s": self._now() * 1e-9,
+                    "since_trip_ms": (now_ns - self.last_valid_ns) * 1e-6,
+                    "position_mm": position,
+                }
+            )
+            return 0.0
+        return -self.config.runtime.watchdog_retract_v
+
+    def _period(self, command: float) -> None:
+        """Advance the rig one control period with ``command`` and sense the next sample."""
+        rig, scratch = self.rig, self.scratch
+        rig_period(
+            rig.plant_p,
+            rig.plant_s,
+            rig.cutter_p,
+            rig.cutter_s,
+            rig.head_p,
+            rig.head_samples,
+            rig.fault_p,
+            rig.fault_s,
+            scratch.phasor,
+            scratch.rotation,
+            scratch.loads,
+            self.noise_key,
+            self.k,
+            command,
+            self.cutter_target,
+            self._out,
+        )
+        self.k += 1
+
+    def _reply(self, seq: int, missed: bool) -> None:
+        """Send the latest sample as the answer to command ``seq``."""
+        if self.k - 1 < self.hold_until:  # an overrun fault: this sample is not sent
+            return
+        flags = wire.POSITION_VALID
+        flags |= wire.FORCE_VALID if self._out[3] != 0.0 else 0
+        flags |= wire.DRIVE_ENABLED if (self.enable and not self.tripped) else 0
+        flags |= wire.WATCHDOG_TRIPPED if self.tripped else 0
+        flags |= wire.COMMAND_MISSED if missed else 0
+        n = wire.encode(
+            self._tx,
+            self._tx_words,
+            wire.SAMPLE,
+            seq,
+            (self.k - 1) * self.period_ns,  # the sampling instant on the rig's clock
+            self._out[4],
+            self._out[2],
+            self.rig.cutter_s[0],
+            flags,
+        )
+        self._send(int(n))
+
+    def serve(self, duration_s: float | None = None) -> dict[str, Any]:
+        """Serve until ``stop`` is set or ``duration_s`` has passed; returns the summary.
+
+        Each valid command advances the rig one period (more if it came late: the drive held
+        the previous command meanwhile, and the sample says so) and is answered with the next
+        sample. Without commands the watchdog trips, and the rig runs on its own clock.
+        """
+        # a full collection takes tens of ms with the libraries loaded: none while serving
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            return self._serve(duration_s)
+        finally:
+            gc.enable()
+            gc.unfreeze()
+
+    def _serve(self, duration_s: float | None) -> dict[str, Any]:
+        self.report({"event": "listening", "port": self.port})
+        end = None if duration_s is None else time.monotonic_ns() + round(duration_s * 1e9)
+        watchdog_ns = round(self.config.runtime.watchdog_ms * 1e6)
+        next_tick = time.monotonic_ns()
+        while not self.stop.is_set() and (end is None or time.monotonic_ns() < end):
+            if self.tripped:  # on its own clock: precise sleeps, then whatever has come
+                self._wait(next_tick)
+                self._receive(0)
+            elif self.commanded:  # wait for the controller, at most until the watchdog trips
+                self._receive(self.last_valid_ns + watchdog_ns + 1)
+            else:  # not yet paired, or paired and waiting for the first command
+                self._receive(time.monotonic_ns() + 50_000_000)
+            now = time.monotonic_ns()
+            if self.commanded and (self.tripped or now - self.last_valid_ns > watchdog_ns):
+                if now >= next_tick:  # no controller: the rig runs on its own clock
+                    self.applied = self._drive(
+                        float(self.rig.plant_s[kernel.STAGE_STATE + stage.X]), now
+                    )
+                    self._period(self.applied)
+                    self._reply(self.last_seq, True)
+                    next_tick = max(next_tick + self.period_ns, now)
+            else:
+                next_tick = now + self.period_ns
+        return self.summary(self.k)
+
+    def summary(self, periods: int) -> dict[str, Any]:
+        """What the device saw, as the ``summary`` event."""
+        event = {
+            "event": "summary",
+            "periods": periods,
+            "packets": self.counts.as_dict(),
+            "invalid_commands": self.invalid_commands,
+            "command_misses": self.command_misses,
+            "watchdog_tripped": self.tripped,
+            "retracted": self.retracted,
+            "position_mm": float(self.rig.plant_s[kernel.STAGE_STATE + stage.X]),
+            "send_errors": self.send_errors,
+        }
+        self.report(event)
+        return event
+
+    def close(self) -> None:
+        """Release the socket."""
+        self.socket.close()

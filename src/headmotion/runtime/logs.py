@@ -1,0 +1,444 @@
+"""Crash-safe run logs, written off the control loop.
+
+A run's log directory holds:
+
+``timeseries.mcap``
+    Every sample, on the channel ``/device`` with the JSON schema :data:`SAMPLE_SCHEMA`
+    (Foxglove opens it). Written unchunked, record by record, and flushed to disk at least every
+    ``runtime.log_flush_s``: a crash loses at most that much, and ``headmotion log recover``
+    reads a torn file up to its last complete record.
+``events.sqlite``
+    SQLite in WAL mode, one commit per event (``events``): state changes, alarms and run
+    markers; the run's config (TOML) with its SHA-256 and the software versions (``run``); and
+    one row per time-series flush with the number of samples on disk then (``flushes``).
+``safety.reserve``
+    Space allocated at the start. When the disk is full, the time series stops, an alarm is
+    raised, and the safety events go on into this file in fixed 256-byte slots.
+
+The loop never blocks on the log. It copies each sample into a preallocated ring
+(:meth:`RunLog.record`), and pushes events to a bounded queue without waiting
+(:meth:`RunLog.event`); a writer thread drains both.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import os
+import queue
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from importlib.metadata import version
+from pathlib import Path
+from typing import IO, Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from headmotion.config import Config, to_toml
+from headmotion.errors import UserError
+from headmotion.layout import field_names, packed
+
+
+class LogRow(NamedTuple):
+    """One logged sample: field sizes (all 1); the names are the time-series fields."""
+
+    t_s: int = 1  # device time
+    seq: int = 1
+    position_mm: int = 1
+    force_n: int = 1
+    cutter_mm: int = 1
+    sample_flags: int = 1
+    command_v: int = 1
+    cutter_target_mm: int = 1
+    enable: int = 1
+    accepted: int = 1
+    procedure_state: int = 1
+    supervisor_state: int = 1
+    alarms: int = 1
+    d_hat_mm: int = 1
+    force_reference_n: int = 1
+    lateness_us: int = 1  # arrival after the sample was due, µs (negative: early)
+    compute_us: int = 1  # the controller's CPU time for this sample
+
+
+ROW, N_ROW = packed(LogRow)
+ROW_FIELDS = field_names(LogRow)
+CHANNEL = "/device"
+SAMPLE_SCHEMA: dict[str, Any] = {
+    "title": "headmotion.Sample",
+    "description": "One control period of headmotion run: the device's sample and the command",
+    "type": "object",
+    "properties": {name: {"type": "number"} for name in ROW_FIELDS},
+}
+RESERVE_SLOT = 256
+TIMESERIES = "timeseries.mcap"
+EVENTS = "events.sqlite"
+RESERVE = "safety.reserve"
+
+
+class DiskBudget:
+    """A file wrapper that fails with ENOSPC past a byte budget: a full disk, by injection."""
+
+    def __init__(self, handle: IO[bytes], budget: int) -> None:
+        self.handle = handle
+        self.left = budget
+
+    def write(self, data: bytes) -> int:
+        if len(data) > self.left:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.left -= len(data)
+        return self.handle.write(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.handle, name)
+
+
+def config_hash(config: Config) -> str:
+    """The SHA-256 of the config's TOML."""
+    return hashlib.sha256(to_toml(config).encode("utf-8")).hexdigest()
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of headmotion and the libraries that shape its numbers."""
+    names = ("headmotion", "numpy", "numba", "scipy", "control", "mcap")
+    found = {}
+    for name in names:
+        try:
+            found[name] = version(name)
+        except Exception:
+            found[name] = "not installed"
+    return found
+
+
+class RunLog:
+    """The log of one run (see the module notes).
+
+    Parameters
+    ----------
+    directory
+        Created if needed; must be writable.
+    config
+        Stored with its hash.
+    ring_samples, flush_s, reserve_bytes
+        ``runtime.log_ring_samples``, ``log_flush_s`` and ``log_reserve_bytes``.
+    disk_budget_bytes
+        For tests: the time-series file fails with ENOSPC past this many bytes.
+
+    Raises
+    ------
+    UserError
+        When the directory cannot be created or written.
+    """
+
+    def __init__(
+        self,
+        directory: str | Path,
+        config: Config,
+        ring_samples: int,
+        flush_s: float,
+        reserve_bytes: int,
+        disk_budget_bytes: int | None = None,
+    ) -> None:
+        from mcap.writer import Writer
+
+        self.directory = Path(directory)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            self._reserve = open(self.directory / RESERVE, "w+b")
+            os.posix_fallocate(self._reserve.fileno(), 0, reserve_bytes)
+            self._file: Any = open(self.directory / TIMESERIES, "wb")
+            self._db = sqlite3.connect(self.directory / EVENTS, check_same_thread=False)
+        except (OSError, sqlite3.Error) as exc:
+            reason = getattr(exc, "strerror", None) or str(exc)
+            raise UserError(f"--log {self.directory}: cannot write there ({reason})") from None
+        self._reserve_size = reserve_bytes
+        self._reserve_at = 0
+        if disk_budget_bytes is not None:
+            self._file = DiskBudget(self._file, disk_budget_bytes)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.executescript(
+            """
+            CREATE TABLE IF NOT EXISTS run (key TEXT PRIMARY KEY, value TEXT);
+            CREATE TABLE IF NOT EXISTS events (
+                id INTEGER PRIMARY KEY, t_s REAL, wall_time REAL, kind TEXT,
+                state TEXT, alarm TEXT, detail TEXT);
+            CREATE TABLE IF NOT EXISTS flushes (samples INTEGER, t_s REAL, wall_time REAL);
+            """
+        )
+        run_rows = {
+            "config_toml": to_toml(config),
+            "config_sha256": config_hash(config),
+            "versions": json.dumps(software_versions()),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+        self._db.executemany("INSERT OR REPLACE INTO run VALUES (?, ?)", run_rows.items())
+        self._db.commit()
+        self._writer = Writer(self._file, use_chunking=False, use_summary_offsets=False)
+        self._writer.start(profile="", library=f"headmotion {software_versions()['headmotion']}")
+        schema = self._writer.register_schema(
+            name="headmotion.Sample",
+            encoding="jsonschema",
+            data=json.dumps(SAMPLE_SCHEMA).encode("utf-8"),
+        )
+        self._channel = self._writer.register_channel(
+            topic=CHANNEL, message_encoding="json", schema_id=schema
+        )
+        self._file.flush()
+        self.ring = np.zeros((ring_samples, N_ROW))
+        self.head = 0  # rows the loop has written
+        self.written = 0  # rows on their way to disk
+        self.flushed = 0  # rows on disk at the last flush
+        self.overflow = 0  # rows the writer could not keep up with
+        self.dropped_events = 0
+        self.disk_full = False
+        self._events: queue.Queue[tuple[Any, ...]] = queue.Queue(maxsize=4096)
+        self._flush_s = flush_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="headmotion-log", daemon=True)
+        self._thread.start()
+
+    # -- the loop's side: never blocks ------------------------------------------------------
+
+    def record(self, row: NDArray[np.float64]) -> None:
+        """Copy one sample into the ring (the loop's call: no allocation, no wait)."""
+        self.ring[self.head % len(self.ring)] = row
+        self.head += 1
+
+    def event(
+        self, t_s: float, kind: str, state: str = "", alarm: str = "", detail: str = ""
+    ) -> None:
+        """Queue an event for its own commit; counted and dropped if the queue is full."""
+        try:
+            self._events.put_nowait((t_s, time.time(), kind, state, alarm, detail))
+        except queue.Full:
+            self.dropped_events += 1
+
+    # -- the writer thread ----------------------------------------------------------------
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        while not self._stop.is_set():
+            self._stop.wait(min(self._flush_s / 4.0, 0.025))
+            self._drain_rows()
+            self._drain_events()
+            if time.monotonic() - last_flush >= self._flush_s:
+                self._flush()
+                last_flush = time.monotonic()
+        self._drain_rows()
+        self._flush()
+        self._drain_events()
+
+    def _drain_rows(self) -> None:
+        head = self.head
+        if head - self.written > len(self.ring):
+            self.overflow += head - self.written - len(self.ring)
+            self.written = head - len(self.ring)
+        if self.disk_full:
+            self.written = head
+            return
+        try:
+            while self.written < head:
+                row = self.ring[self.written % len(self.ring)]
+                stamp = max(round(float(row[ROW.t_s]) * 1e9), 0)
+                message = dict(zip(ROW_FIELDS, row.tolist(), strict=True))
+                self._writer.add_message(
+                    channel_id=self._channel,
+                    log_time=stamp,
+                    publish_time=stamp,
+                    data=json.dumps(message, allow_nan=True).encode("utf-8"),
+                    sequence=int(row[ROW.seq]) & 0xFFFFFFFF,
+                )
+                self.written += 1
+        except OSError as exc:
+            self._disk_full(exc)
+
+    def _flush(self) -> None:
+        if self.disk_full:
+            return
+        try:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as exc:
+            self._disk_full(exc)
+            return
+        self.flushed = self.written
+        t_s = (
+            float(self.ring[(self.written - 1) % len(self.ring), ROW.t_s]) if self.written else 0.0
+        )
+        try:
+            self._db.execute(
+                "INSERT INTO flushes VALUES (?, ?, ?)", (self.flushed, t_s, time.time())
+            )
+            self._db.commit()
+        except sqlite3.Error as exc:
+            self._disk_full(exc)
+
+    def _drain_events(self) -> None:
+        while True:
+            try:
+                event = self._events.get_nowait()
+            except queue.Empty:
+                return
+            if self.disk_full:
+                self._reserve_write(event)
+                continue
+            try:
+                self._db.execute(
+                    "INSERT INTO events (t_s, wall_time, kind, state, alarm, detail) "
+                    "VALUES (?, ?, ?, ?, ?, ?)",
+                    event,
+                )
+                self._db.commit()
+            except sqlite3.Error as exc:
+                self._disk_full(exc)
+                self._reserve_write(event)
+
+    def _disk_full(self, exc: BaseException) -> None:
+        if self.disk_full:
+            return
+        self.disk_full = True
+        t_s = (
+            float(self.ring[(self.written - 1) % len(self.ring), ROW.t_s]) if self.written else 0.0
+        )
+        self._reserve_write((t_s, time.time(), "alarm", "", "log-disk-full", str(exc)))
+
+    def _reserve_write(self, event: tuple[Any, ...]) -> None:
+        """Write an event into the reserved space: fixed slots, no new blocks needed."""
+        if self._reserve_at + RESERVE_SLOT > self._reserve_size:
+            return
+        text = json.dumps(
+            dict(zip(("t_s", "wall_time", "kind", "state", "alarm", "detail"), event, strict=True))
+        )
+        slot = text.encode("utf-8")[: RESERVE_SLOT - 1].ljust(RESERVE_SLOT - 1) + b"\n"
+        try:
+            os.pwrite(self._reserve.fileno(), slot, self._reserve_at)
+            os.fsync(self._reserve.fileno())
+            self._reserve_at += RESERVE_SLOT
+        except OSError:
+            pass  # nowhere left to write: the alarm already stands in the run's result
+
+    def close(self) -> None:
+        """Drain, flush and finish the files (the MCAP gets its footer)."""
+        self._stop.set()
+        self._thread.join()
+        if not self.disk_full:
+            try:
+                self._writer.finish()
+                self._file.flush()
+                os.fsync(self._file.fileno())
+            except OSError as exc:
+                self._disk_full(exc)
+        self._file.close()
+        self._reserve.close()
+        self._db.close()
+
+
+# -- reading a log back -----------------------------------------------------------------------
+
+
+@dataclass
+class Recovered:
+    """The samples read back from a time-series file, and whether it was complete."""
+
+    rows: NDArray[np.float64]
+    complete: bool
+    error: str = ""
+
+
+def read_samples(path: str | Path) -> Recovered:
+    """Every sample of a ``timeseries.mcap``, up to its last complete record if it is torn.
+
+    Raises
+    ------
+    UserError
+        When the file cannot be read or is not an MCAP file.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    try:
+        handle = path.open("rb")
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read it ({exc.strerror})") from None
+    rows: list[list[float]] = []
+    complete, error = True, ""
+    with handle:
+        try:
+            for record in StreamReader(handle, skip_magic=False).records:
+                if isinstance(record, Message):
+                    message = json.loads(record.data)
+                    rows.append([float(message.get(name, np.nan)) for name in ROW_FIELDS])
+        except (McapError, EOFError, ValueError, UnicodeDecodeError, OSError) as exc:
+            if not rows and "magic" in str(exc).lower():
+                raise UserError(f"{path}: not an MCAP file ({exc})") from None
+            complete, error = False, f"{type(exc).__name__}: {exc}"
+        except Exception as exc:
+            complete, error = False, f"{type(exc).__name__}: {exc}"
+    return Recovered(np.array(rows, dtype=float).reshape(-1, N_ROW), complete, error)
+
+
+def write_samples_mcap(path: str | Path, rows: NDArray[np.float64]) -> None:
+    """A complete MCAP file of ``rows`` (the output of ``log recover``)."""
+    from mcap.writer import Writer
+
+    from headmotion.io import atomic_path
+
+    with atomic_path(path) as temporary, temporary.open("wb") as handle:
+        writer = Writer(handle)
+        writer.start(profile="", library="headmotion log recover")
+        schema = writer.register_schema(
+            name="headmotion.Sample",
+            encoding="jsonschema",
+            data=json.dumps(SAMPLE_SCHEMA).encode("utf-8"),
+        )
+        channel = writer.register_channel(topic=CHANNEL, message_encoding="json", schema_id=schema)
+        for row in rows:
+            stamp = max(round(float(row[ROW.t_s]) * 1e9), 0)
+            writer.add_message(
+                channel_id=channel,
+                log_time=stamp,
+                publish_time=stamp,
+                data=json.dumps(dict(zip(ROW_FIELDS, row.tolist(), strict=True))).encode("utf-8"),
+                sequence=int(row[ROW.seq]) & 0xFFFFFFFF,
+            )
+        writer.finish()
+
+
+def read_events(
+    directory: str | Path,
+) -> tuple[dict[str, str], list[tuple[Any, ...]], list[tuple[Any, ...]]]:
+    """The ``run`` entries, the events and the flushes of a log directory."""
+    path = Path(directory) / EVENTS
+    if not path.exists():
+        raise UserError(f"{directory}: no {EVENTS} here (is it a headmotion run's --log folder?)")
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as db:
+            run = dict(db.execute("SELECT key, value FROM run").fetchall())
+            events = db.execute(
+                "SELECT t_s, kind, state, alarm, detail FROM events ORDER BY id"
+            ).fetchall()
+            flushes = db.execute("SELECT samples, t_s FROM flushes ORDER BY rowid").fetchall()
+    except sqlite3.Error as exc:
+        raise UserError(f"{path}: cannot read the event log ({exc})") from None
+    return run, events, flushes
+
+
+def reserved_events(directory: str | Path) -> Iterator[dict[str, Any]]:
+    """The safety events written into the reserved space on a full disk."""
+    path = Path(directory) / RESERVE
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    for at in range(0, len(data) - RESERVE_SLOT + 1, RESERVE_SLOT):
+        slot = data[at : at + RESERVE_SLOT]
+        if not slot.strip(b"\x00 \n"):
+            return
+        yield json.loads(slot.decode("utf-8"))

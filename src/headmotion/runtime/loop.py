@@ -1,0 +1,477 @@
+"""The real-time loop: the device controller against a device, sample by sample.
+
+The loop keeps the clock. Each period it sleeps to its absolute deadline (``t0 + k Ts``),
+sends the command computed from the last sample (which also asks the device for the next
+one), waits for that sample until just before the next deadline, and runs the one compiled
+device controller on it
+(:meth:`~headmotion.procedure.controller.ControllerArrays.sample`: supervisor, procedure and
+cascade, the same function the simulator runs). A sample that does not come in time is handed
+to the controller as missing, so the supervisor's dropout and timing checks see it; the
+device's own watchdog covers a controller that stops. The period jitter is how late the loop
+woke for its deadlines.
+
+On the data path the buffers are preallocated, the controller and the wire codec are compiled,
+and the log is a copy into a ring; the garbage collector is frozen and disabled for the run,
+so the few short-lived objects CPython still makes per packet can never start a collection.
+The loop asks for SCHED_FIFO and mlockall, and reports what it got.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from headmotion.config import Config
+from headmotion.control import cascade
+from headmotion.control.cascade import Mode
+from headmotion.procedure import steps
+from headmotion.procedure import supervisor as sup
+from headmotion.procedure.controller import GLUE, ControllerArrays
+from headmotion.runtime import protocol as wire
+from headmotion.runtime.device import Device, DeviceError
+from headmotion.runtime.logs import N_ROW, ROW, RunLog
+
+FIELD = wire.FIELD
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+SYNC_SAMPLES = 50
+"""Exchanges with the drive off before the controller starts (50 ms at 1 kHz)."""
+
+
+@dataclass
+class Realtime:
+    """What the loop was granted: each entry says how it went."""
+
+    scheduler: str
+    memory_lock: str
+
+
+def request_realtime(priority: int = 50) -> Realtime:
+    """Ask for SCHED_FIFO at ``priority`` and for all memory locked; never fails."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        scheduler = f"SCHED_FIFO priority {priority}"
+    except (PermissionError, OSError, AttributeError) as exc:
+        scheduler = f"not granted ({getattr(exc, 'strerror', None) or exc}): normal scheduling"
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            memory_lock = "all memory locked (mlockall)"
+        else:
+            memory_lock = f"not granted ({os.strerror(ctypes.get_errno())}): memory may page"
+    except OSError as exc:
+        memory_lock = f"not available ({exc})"
+    return Realtime(scheduler, memory_lock)
+
+
+def release_realtime() -> None:
+    """Back to normal scheduling and unlocked memory."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (PermissionError, OSError, AttributeError):
+        pass
+    try:
+        ctypes.CDLL("libc.so.6").munlockall()
+    except OSError:
+        pass
+
+
+def percentiles_us(values_ns: NDArray[np.float64]) -> dict[str, float]:
+    """p50, p99 and max of ``values_ns``, in µs (NaN when empty)."""
+    if values_ns.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    p50, p99 = np.percentile(values_ns, [50.0, 99.0])
+    return {"p50": float(p50) / 1e3, "p99": float(p99) / 1e3, "max": float(values_ns.max()) / 1e3}
+
+
+@dataclass
+class RunResult:
+    """What a run did."""
+
+    samples: int
+    missed: int
+    overruns: int
+    jitter_us: dict[str, float]
+    compute_us: dict[str, float]
+    packets: dict[str, int]
+    final_state: str
+    success: bool
+    reason: str
+    events: list[dict[str, Any]]
+    realtime: Realtime
+    log_overflow: int = 0
+    log_disk_full: bool = False
+    commands: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+
+    def summary(self) -> dict[str, Any]:
+        """The object ``headmotion run --json`` prints."""
+        return {
+            "samples": self.samples,
+            "overruns": self.overruns,
+            "jitter_us": self.jitter_us,
+            "packets": {
+                key: self.packets[key]
+                for key in ("lost", "late", "duplicate", "bad_checksum", "rejected")
+            },
+            "final_state": self.final_state,
+            "success": self.success,
+            "reason": self.reason,
+            "missed": self.missed,
+            "compute_us": self.compute_us,
+            "events": self.events,
+            "realtime": {
+                "scheduler": self.realtime.scheduler,
+                "memory_lock": self.realtime.memory_lock,
+            },
+            "log": {"overflow": self.log_overflow, "disk_full": self.log_disk_full},
+        }
+
+
+@dataclass
+class Status:
+    """The values a status line shows, refreshed by the loop without allocating."""
+
+    values: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6))
+    # 0 samples, 1 procedure state, 2 supervisor mode, 3 force (N), 4 worst lateness (µs),
+    # 5 lost packets
+
+
+class RequestSource:
+    """Operator requests for the loop (HOLD, RETRACT, re-arm): one pending request at a time.
+
+    Other threads (the dashboard's command channel) call :meth:`submit`; the loop takes the
+    request at its next sample. Setpoints cannot be submitted: only the supervisor's requests.
+    """
+
+    ALLOWED = (sup.REQUEST_HOLD, sup.REQUEST_RETRACT, sup.REQUEST_REARM)
+
+    def __init__(self) -> None:
+        self.pending = sup.REQUEST_NONE
+
+    def submit(self, request: int) -> bool:
+        """Queue ``request`` if it is a safety request; returns whether it was taken."""
+        if request not in self.ALLOWED:
+            return False
+        self.pending = request
+        return True
+
+    def take(self) -> int:
+        """The pending request, once."""
+        request, self.pending = self.pending, sup.REQUEST_NONE
+        return request
+
+
+def warm_up(config: Config, mode: Mode) -> None:
+    """Compile (or load) the controller and the wire codec before the device is opened, so
+    that the first sample is answered in time."""
+    arrays = ControllerArrays.build(config, mode, 0.0, auto_start=False)
+    arrays.sample(0.0, 0.0)
+    buf, words = wire.packet_buffer()
+    fields = np.zeros(wire.N_FIELDS)
+    wire.decode(
+        buf, words, wire.encode(buf, words, wire.COMMAND, 0, 0, 0.0, 0.0, 0.0, 0), False, fields
+    )
+
+
+def run_loop(
+    device: Device,
+    config: Config,
+    mode: Mode,
+    hold_force: bool,
+    duration_s: float | None,
+    log: RunLog | None = None,
+    status: Status | None = None,
+    requests: RequestSource | None = None,
+    on_sample: Callable[[NDArray[np.float64]], None] | None = None,
+    realtime: bool = True,
+    keep_commands: bool = False,
+) -> RunResult:
+    """Run the device controller against ``device`` until the procedure has ended, the
+    duration has passed, or the device has gone.
+
+    Parameters
+    ----------
+    device
+        An open device.
+    config, mode
+        The configuration and the compensation mode engaged from the touch on.
+    hold_force
+        Stop the procedure at SETTLE and hold the contact force until the duration ends.
+    duration_s
+        Longest run; ``None`` for the procedure's own end (``procedure.timeout_s`` at most).
+        When it ends with the tube in contact, a RETRACT is requested and given
+        ``runtime.end_timeout_s`` to finish.
+    log, status, requests
+        Where samples and events go, the status line's values, operator requests.
+    on_sample
+        Called with each log row (telemetry); must not block.
+    realtime
+        Ask for SCHED_FIFO and mlockall.
+    keep_commands
+        Keep every command sent (for checks against the simulator).
+    """
+    rt = request_realtime() if realtime else Realtime("not requested", "not requested")
+    ts = config.simulation.control_period_s
+    period_ns = round(ts * 1e9)
+    margin_ns = round(config.runtime.late_margin * period_ns)
+    silence_ns = round(config.runtime.silence_timeout_s * 1e9)
+    longest = duration_s if duration_s is not None else config.procedure.timeout_s
+    capacity = int(longest / ts) + round(config.runtime.end_timeout_s / ts) + 16
+    intervals = np.zeros(capacity)
+    computes = np.zeros(capacity)
+    commands = np.zeros(capacity if keep_commands else 0)
+    row = np.zeros(N_ROW)
+    sample = device.sample
+    events: list[dict[str, Any]] = []
+
+    switch = sys.getswitchinterval()
+    gc.collect()  # tens of ms with the libraries loaded: before the device is first asked
+    gc.freeze()
+    gc.disable()
+    sys.setswitchinterval(1e-4)  # a log or status thread holds the GIL 0.1 ms at most
+    # the first exchange: a command with the drive off asks for the first sample
+    first_deadline = time.monotonic_ns() + round(config.runtime.answer_timeout_s * 1e9)
+    device.write(0, 0.0, config.cutter.in_tube_mm, False)
+    if not device.read(first_deadline):
+        sys.setswitchinterval(switch)
+        gc.enable()
+        gc.unfreeze()
+        raise DeviceError(f"no sample within {config.runtime.answer_timeout_s:g} s of pairing")
+    arrays = ControllerArrays.build(config, mode, float(sample[FIELD.a]), hold_force=hold_force)
+    ss, ps, glue = arrays.supervisor_s, arrays.procedure_s, arrays.glue
+
+    def note(t_s: float, kind: str, state: str, alarm: str = "") -> None:
+        events.append({"t_s": t_s, "kind": kind, "state": state, "alarm": alarm})
+        if log is not None:
+            log.event(t_s, kind, state, alarm)
+
+    # synchronise: SYNC_SAMPLES exchanges on the schedule with the drive off, so the first
+    # sample the controller sees comes on time, from a device already in step
+    start = time.monotonic_ns()
+    seq = answered = 0
+    for seq in range(1, SYNC_SAMPLES + 1):
+        deadline = start + seq * period_ns
+        remaining = deadline - time.monotonic_ns()
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+        elif remaining < -period_ns:  # a whole period lost: the schedule starts again from now
+            start -= remaining
+            deadline -= remaining
+        device.write(seq, 0.0, config.cutter.in_tube_mm, False)
+        answered += device.read(deadline + round(0.9 * period_ns))
+    device.counts = type(device.counts)()  # the counts start with the controller
+    if answered < SYNC_SAMPLES // 2:
+        sys.setswitchinterval(switch)
+        gc.enable()
+        gc.unfreeze()
+        raise DeviceError(f"the device answered {answered} of the first {SYNC_SAMPLES} commands")
+    previous = (-1, -1)
+    previous_alarms = 0
+    disk_alarm = False
+    last_time_ns = float(sample[FIELD.time_ns]) - period_ns
+    last_fresh = start + seq * period_ns
+    samples = missed = overruns = n = 0
+    end_ns: int | None = None
+    stop_at = start + round(longest * 1e9)
+    ending = False
+    fresh = True
+    wake = last_fresh
+    command = 0.0
+    try:
+        while True:
+            request = requests.take() if requests is not None else sup.REQUEST_NONE
+            start_cpu = time.thread_time_ns()
+            if fresh:
+                device_ns = float(sample[FIELD.time_ns])
+                flags = int(sample[FIELD.flags])
+                period = (device_ns - last_time_ns) * 1e-9
+                command = arrays.sample(
+                    float(sample[FIELD.a]),
+                    float(sample[FIELD.b]),
+                    bool(flags & wire.POSITION_VALID),
+                    bool(flags & wire.FORCE_VALID),
+                    period,
+                    float(sample[FIELD.c]),
+                    request,
+                )
+                last_time_ns = device_ns
+                last_fresh = wake
+                samples += 1
+            else:
+                # nothing by the deadline: the controller sees the sample as missing (its
+                # dropout checks count it); the timing is judged once, by the device's clock,
+                # on the next sample that comes, as in the simulator
+                silent = (wake - last_fresh) * 1e-9
+                command = arrays.sample(math.nan, math.nan, False, False, ts, 0.0, request)
+                missed += 1
+                if wake - last_fresh > silence_ns:
+                    note(last_time_ns * 1e-9 + silent, "device", "GONE", "silence")
+                    break
+            compute = time.thread_time_ns() - start_cpu
+            index = samples + missed - 1
+            if index < capacity:
+                computes[index] = compute
+                if keep_commands and fresh:
+                    commands[samples - 1] = command if glue[GLUE.enable] != 0.0 else 0.0
+            step, mode_now = int(ps[steps.STATE.step]), int(ss[sup.STATE.mode])
+            alarms = int(ss[sup.STATE.alarms])
+            t_s = float(sample[FIELD.time_ns]) * 1e-9
+            if (step, mode_now) != previous:
+                state = (
+                    steps.STATE_NAMES[step] if mode_now == sup.ARMED else sup.MODE_NAMES[mode_now]
+                )
+                note(t_s, "state", state)
+                previous = (step, mode_now)
+            new_alarms = alarms & ~previous_alarms
+            if new_alarms:
+                note(t_s, "alarm", "", ",".join(sup.alarm_names(new_alarms)))
+            previous_alarms = alarms
+            if log is not None and log.disk_full and not disk_alarm:
+                disk_alarm = True  # the events go on into the reserved space
+                note(t_s, "alarm", "", "log-disk-full")
+            lateness = wake - (start + seq * period_ns)
+            if log is not None or on_sample is not None:
+                fill_row(row, sample, command, arrays, lateness, compute, fresh)
+                if log is not None:
+                    log.record(row)
+                if on_sample is not None:
+                    on_sample(row)
+            if status is not None:
+                values = status.values
+                values[0] = samples
+                values[1] = step
+                values[2] = mode_now
+                values[3] = float(ss[sup.STATE.force])
+                values[4] = max(values[4], lateness * 1e-3)
+                values[5] = device.counts.lost
+            # how the run ends: the procedure is over, or the time is up
+            now = time.monotonic_ns()
+            done = step in (steps.DONE, steps.FAILED) and (
+                mode_now != sup.RETRACT
+                or ss[sup.STATE.retract_reference] <= ss[sup.STATE.retract_target]
+            )
+            if not hold_force and done:
+                if end_ns is None:
+                    end_ns = now + 500_000_000  # let the safe state settle, then stop
+                elif now >= end_ns:
+                    break
+            if now >= stop_at and not ending:
+                ending = True
+                end_ns = now + round(config.runtime.end_timeout_s * 1e9)
+                if steps.in_contact_step(step) or mode_now == sup.ARMED:
+                    if requests is None:
+                        requests = RequestSource()
+                    requests.submit(sup.REQUEST_RETRACT)
+            if ending and end_ns is not None and now >= end_ns:
+                break
+            if (
+                ending
+                and mode_now == sup.RETRACT
+                and (ss[sup.STATE.retract_reference] <= ss[sup.STATE.retract_target])
+            ):
+                break
+            if ending and mode_now in (sup.HOLD, sup.DISABLE):
+                break
+            # sleep to the next absolute deadline, send the command, wait for its sample
+            seq += 1
+            deadline = start + seq * period_ns
+            remaining = deadline - time.monotonic_ns()
+            if remaining > 0:
+                time.sleep(remaining * 1e-9)
+            previous_wake = wake
+            wake = time.monotonic_ns()
+            late = wake - deadline
+            if n < capacity:
+                intervals[n] = abs(late)
+            n += 1
+            if late > margin_ns or wake - previous_wake > period_ns + margin_ns:
+                overruns += 1
+            if late > period_ns:  # a whole period lost: start the schedule again from now
+                start += late
+            device.write(seq, command, float(glue[GLUE.cutter_target]), glue[GLUE.enable] != 0.0)
+            fresh = device.read(deadline + round(0.9 * period_ns))
+            if fresh and time.monotonic_ns() > deadline + margin_ns:
+                device.counts.late += 1
+    finally:
+        sys.setswitchinterval(switch)
+        gc.enable()
+        gc.unfreeze()
+        if realtime:
+            release_realtime()
+    final_mode = int(ss[sup.STATE.mode])
+    final_step = int(ps[steps.STATE.step])
+    final_state = (
+        steps.STATE_NAMES[final_step] if final_mode == sup.ARMED else sup.MODE_NAMES[final_mode]
+    )
+    if hold_force:
+        held = ps[steps.STATE.held] != 0.0
+        cause = int(ss[sup.STATE.cause])
+        success = held and cause & ~sup.ALARM.operator == 0
+        reason = (
+            "held the contact force to the end"
+            if success
+            else steps.REASONS[int(ps[steps.STATE.reason])]
+        )
+    else:
+        success = final_step == steps.DONE and ps[steps.STATE.success] != 0.0
+        reason = steps.REASONS[int(ps[steps.STATE.reason])]
+    if final_mode != sup.ARMED and not (hold_force and success):
+        causes = sup.alarm_names(int(ss[sup.STATE.cause]))
+        if causes:
+            reason += ": " + ", ".join(causes)
+    return RunResult(
+        samples=samples,
+        missed=missed,
+        overruns=overruns,
+        jitter_us=percentiles_us(intervals[: min(n, capacity)]),
+        compute_us=percentiles_us(computes[: min(samples + missed, capacity)]),
+        packets=device.counts.as_dict(),
+        final_state=final_state,
+        success=bool(success),
+        reason=reason,
+        events=events,
+        realtime=rt,
+        log_overflow=log.overflow if log is not None else 0,
+        log_disk_full=log.disk_full if log is not None else False,
+        commands=commands[:samples] if keep_commands else np.zeros(0),
+    )
+
+
+def fill_row(
+    row: NDArray[np.float64],
+    sample: NDArray[np.float64],
+    command: float,
+    arrays: ControllerArrays,
+    lateness_ns: float,
+    compute_ns: float,
+    fresh: bool,
+) -> None:
+    """One log row from the sample, the controller's state and the timing, in place."""
+    ss, ps, glue = arrays.supervisor_s, arrays.procedure_s, arrays.glue
+    row[ROW.t_s] = sample[FIELD.time_ns] * 1e-9
+    row[ROW.seq] = sample[FIELD.seq]
+    row[ROW.position_mm] = sample[FIELD.a] if fresh else math.nan
+    row[ROW.force_n] = sample[FIELD.b] if fresh else math.nan
+    row[ROW.cutter_mm] = sample[FIELD.c] if fresh else math.nan
+    row[ROW.sample_flags] = sample[FIELD.flags] if fresh else 0.0
+    row[ROW.command_v] = command
+    row[ROW.cutter_target_mm] = glue[GLUE.cutter_target]
+    row[ROW.enable] = glue[GLUE.enable]
+    row[ROW.accepted] = glue[GLUE.accepted]
+    row[ROW.procedure_state] = ps[steps.STATE.step]
+    row[ROW.supervisor_state] = ss[sup.STATE.mode]
+    row[ROW.alarms] = ss[sup.STATE.alarms]
+    row[ROW.d_hat_mm] = arrays.cascade_s[cascade.STATE.disturbance_estimate]
+    row[ROW.force_reference_n] = ps[steps.STATE.setpoint]
+    row[ROW.lateness_us] = lateness_ns * 1e-3
+    row[ROW.compute_us] = compute_ns * 1e-3

@@ -1,0 +1,138 @@
+"""The real-time loop: the same commands as the batch simulator, requests, a full disk."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from headmotion.config import load_config
+from headmotion.control.cascade import Mode
+from headmotion.plant.head import parse_head_motion
+from headmotion.procedure import supervisor as sup
+from headmotion.runtime.device import ReplayDevice, SimDevice
+from headmotion.runtime.logs import ROW, RunLog, read_events, read_samples, reserved_events
+from headmotion.runtime.loop import SYNC_SAMPLES, RequestSource, run_loop
+from headmotion.sim.procedure import simulate_procedure
+
+
+def test_commands_equal_the_batch_simulator_on_recorded_inputs() -> None:
+    """The simulator's sensor readings, replayed through the loop, give its commands exactly."""
+    config = load_config()
+    motion = parse_head_motion(config.procedure.head_motion)
+    batch = simulate_procedure(config, Mode.FORCE_DOB, motion, record=True)
+    assert batch.success
+    n = 1 + int(np.count_nonzero(batch.column("t_s")))  # the rows the procedure ran
+    force = batch.column("force_measured_n")[:n]
+    device = ReplayDevice(
+        config.simulation.control_period_s,
+        batch.column("t_s")[:n],
+        batch.column("encoder_mm")[:n],
+        np.nan_to_num(force),
+        np.isfinite(force).astype(float),
+        batch.column("cutter_mm")[:n],
+        lead=SYNC_SAMPLES,
+    )
+    result = run_loop(device, config, Mode.FORCE_DOB, False, None, realtime=False)
+    # the loop stops 0.5 s after DONE by its clock, the simulator after its settling steps
+    m = result.samples
+    assert n - 50 <= m <= n
+    assert result.final_state == "DONE" and result.success
+    sent = m - 1  # the last sample's command is not sent: the run has ended
+    np.testing.assert_array_equal(device.commands[:sent], batch.column("u_v")[:sent])
+    assert np.count_nonzero(device.commands[:sent]) > 0.9 * sent
+
+
+def test_hold_force_against_the_in_process_rig() -> None:
+    config = load_config()
+    device = SimDevice(config, parse_head_motion(config.procedure.head_motion))
+    result = run_loop(device, config, Mode.FORCE_DOB, True, 4.5, realtime=False)
+    assert result.success, result.reason
+    assert result.reason == "held the contact force to the end"
+    states = [event["state"] for event in result.events if event["kind"] == "state"]
+    assert "SETTLE" in states and states[-1] == "RETRACT"  # the end retracts from contact
+    assert result.packets["lost"] == 0 and result.missed == 0
+
+
+def test_operator_requests_reach_the_supervisor() -> None:
+    requests = RequestSource()
+    assert not requests.submit(99)  # not a safety request: refused
+    assert requests.take() == sup.REQUEST_NONE
+    config = load_config()
+    device = SimDevice(config, parse_head_motion(config.procedure.head_motion))
+    seen: list[float] = []
+
+    def on_sample(row: np.ndarray) -> None:
+        seen.append(row[0])
+        if len(seen) == 1500:
+            assert requests.submit(sup.REQUEST_HOLD)
+
+    result = run_loop(
+        device,
+        config,
+        Mode.FORCE_DOB,
+        True,
+        2.5,
+        requests=requests,
+        on_sample=on_sample,
+        realtime=False,
+    )
+    assert "HOLD" in [event["state"] for event in result.events]
+    assert not result.success  # held by the operator, so not held to the end
+
+
+def test_full_disk_raises_an_alarm_and_the_events_reach_the_reserve(tmp_path: Path) -> None:
+    config = load_config()
+    runtime = config.runtime
+    log = RunLog(
+        tmp_path,
+        config,
+        runtime.log_ring_samples,
+        0.02,
+        runtime.log_reserve_bytes,
+        disk_budget_bytes=200_000,  # a few hundred samples, then ENOSPC
+    )
+    device = SimDevice(config, parse_head_motion(config.procedure.head_motion))
+    result = run_loop(device, config, Mode.FORCE_DOB, False, None, log=log, realtime=False)
+    log.close()
+    assert result.log_disk_full
+    assert result.success, result.reason  # the procedure itself is not stopped by the log
+    assert any(event["alarm"] == "log-disk-full" for event in result.events)
+    reserved = list(reserved_events(tmp_path))
+    assert reserved[0]["alarm"] == "log-disk-full" and "No space" in reserved[0]["detail"]
+    states = [event["state"] for event in reserved if event["kind"] == "state"]
+    assert "DONE" in states  # the safety events after the disk filled are in the reserve
+    recovered = read_samples(tmp_path / "timeseries.mcap")
+    assert 0 < len(recovered.rows) < result.samples
+    _, events, flushes = read_events(tmp_path)
+    assert flushes and flushes[-1][0] <= len(recovered.rows)
+    assert events[0][1] == "state"
+
+
+def test_a_device_that_falls_silent_is_lost_within_the_missing_budget() -> None:
+    """The samples stop: the supervisor sees them missing, and disables the drive after
+    ``max_missing_samples``; the loop then ends by itself."""
+    config = load_config()
+    ts = config.simulation.control_period_s
+    n = 400
+    t = np.arange(n) * ts
+    force = np.random.default_rng(1).normal(0.0, 1e-3, n)  # a live sensor at rest
+    device = ReplayDevice(ts, t, np.zeros(n), force, np.ones(n), np.zeros(n), lead=SYNC_SAMPLES)
+    modes: list[float] = []
+    result = run_loop(
+        device,
+        config,
+        Mode.FORCE_DOB,
+        False,
+        None,
+        on_sample=lambda row: modes.append(row[ROW.supervisor_state]),
+        realtime=False,
+    )
+    assert result.samples == n
+    assert 0 < result.missed < config.runtime.silence_timeout_s / ts
+    assert result.final_state == "DISABLE" and "position-lost" in result.reason
+    assert sup.ARMED in modes[:n]
+    first_disabled = modes.index(sup.DISABLE)
+    assert first_disabled - n + 1 == config.supervisor.max_missing_samples + 1
+    assert math.isfinite(result.jitter_us["p99"])
