@@ -172,12 +172,35 @@ def run(
     preset: PresetOption = None,
     config: ConfigOption = None,
     json_output: JsonOption = False,
+    telemetry: Annotated[
+        str | None,
+        typer.Option(
+            "--telemetry",
+            help="Publish telemetry (ZeroMQ PUB) here, loopback only; port 0: any free port "
+            "(default tcp://127.0.0.1:9871, or a free port when that is taken).",
+        ),
+    ] = None,
+    commands: Annotated[
+        str | None,
+        typer.Option(
+            "--commands",
+            help="Command channel (ZeroMQ REP) for RETRACT, HOLD and REARM only, loopback only "
+            "(default tcp://127.0.0.1:9872, or a free port when that is taken).",
+        ),
+    ] = None,
+    no_telemetry: Annotated[
+        bool, typer.Option("--no-telemetry", help="Publish no telemetry.")
+    ] = False,
+    no_commands: Annotated[
+        bool, typer.Option("--no-commands", help="Open no command channel.")
+    ] = False,
 ) -> None:
     """Run the controller, supervisor and procedure against a device at the control rate."""
     from headmotion.procedure.controller import check_procedure_config
     from headmotion.runtime.device import UdpDevice, parse_device_url
     from headmotion.runtime.logs import RunLog
     from headmotion.runtime.loop import RequestSource, Status, run_loop, warm_up
+    from headmotion.runtime.telemetry import RuntimeChannels, channel_endpoints
 
     if procedure == hold_force:
         raise UserError("run: give exactly one of --procedure and --hold-force")
@@ -187,6 +210,7 @@ def run(
     if hold_force and seconds is None:
         raise UserError("--hold-force needs --duration (how long to hold the force)")
     key = read_key(bind, key_file)
+    publish, serve, defaults = channel_endpoints(telemetry, commands, no_telemetry, no_commands)
     settings = load_config(preset=preset, path=config)
     check_procedure_config(settings)
     runtime = settings.runtime
@@ -214,7 +238,17 @@ def run(
                 "",
                 json.dumps({"device": device, "mode": selected.label, "hold_force": hold_force}),
             )
+        channels = RuntimeChannels(
+            settings,
+            requests,
+            publish,
+            serve,
+            defaults,
+            run_log.event if run_log is not None else None,
+        )
+        _announce_channels(channels, run_log)
         watcher = _StatusLine(status, settings, json_output)
+        channels.start()
         watcher.start()
         try:
             result = run_loop(
@@ -226,10 +260,12 @@ def run(
                 run_log,
                 status,
                 requests,
+                on_sample=channels.on_sample,
                 realtime=realtime,
             )
         finally:
             watcher.stop()
+            channels.close()
             link.close()
     finally:
         if run_log is not None:
@@ -260,6 +296,21 @@ def run(
     console.print(f"{verdict}: {result.reason}. Final state {result.final_state}.")
     if log is not None:
         console.print(f"Logged to {log} (headmotion log summary {log}).")
+
+
+def _announce_channels(channels: Any, run_log: Any) -> None:
+    """Say on stderr, and in the run log, where the telemetry and the command channel are."""
+    where = channels.describe()
+    for option in channels.fell_back:
+        stderr.print(f"[yellow]warning:[/yellow] the default {option} port is taken: another port")
+    parts = []
+    if where["telemetry"] is not None:
+        parts.append(f"telemetry on {where['telemetry']} at {where['rate_hz']:g} Hz")
+    if where["commands"] is not None:
+        parts.append(f"commands (RETRACT, HOLD, REARM) on {where['commands']}")
+    stderr.print("; ".join(parts) if parts else "no telemetry, no command channel")
+    if run_log is not None:
+        run_log.event(0.0, "run", "channels", "", json.dumps(where))
 
 
 class _StatusLine:
