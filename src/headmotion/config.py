@@ -357,6 +357,113 @@ class DobConfig(Section):
         return _finite("value", value)
 
 
+class CompensatorConfig(Section):
+    """The compensators beyond the paper (docs/compensators.md): a third-order binomial Q, the
+    inverse of the motion loop on the feed-forward, a Kalman estimator of the head motion and an
+    adaptive canceller of quasi-periodic motion."""
+
+    binomial_frequency_hz: float = param(
+        4.0,
+        "Hz",
+        "assumption A21",
+        "1/(2 pi tau) of the binomial Q3 = (3 tau s + 1)/(tau s + 1)^3 (the paper's Q is 4 Hz)",
+        gt=0.0,
+    )
+    lead_rolloff_hz: float = param(
+        40.0,
+        "Hz",
+        "assumption A21",
+        "first-order roll-off that makes the inverse of the motion loop G_m proper",
+        gt=0.0,
+    )
+    kalman_bandwidth_hz: float = param(
+        3.0,
+        "Hz",
+        "assumption A21",
+        "bandwidth of the Kalman estimator: its process/measurement intensity ratio is "
+        "(2 pi f)^6 / P_fn(0)^2 for a head motion with white jerk",
+        gt=0.0,
+    )
+    contact_threshold_n: float = param(
+        0.005,
+        "N",
+        "assumption A21",
+        "measured force below which our modes hold their feed-forward (contact lost)",
+        ge=0.0,
+    )
+    seek_speed_mm_s: float = param(
+        2.0,
+        "mm/s",
+        "assumption A21",
+        "out of contact, the speed at which our modes' feed-forward seeks the membrane",
+        ge=0.0,
+    )
+    engage_s: float = param(
+        0.5,
+        "s",
+        "assumption A21",
+        "after the touch, the time over which our modes fade their feed-forward in",
+        gt=0.0,
+    )
+    indentation_floor_mm: float = param(
+        0.0,
+        "mm",
+        "assumption A21",
+        "our modes keep the force controller's output (x_ref less the feed-forward) at least "
+        "this high: no withdrawal past the estimated membrane (0: off; see docs/compensators.md)",
+        ge=0.0,
+    )
+    afc_gain_mm_per_n_s: float = param(
+        5.0,
+        "mm/(N s)",
+        "assumption A21",
+        "adaptation gain g of the adaptive canceller, per harmonic: g s / (s^2 + w^2) frozen",
+        gt=0.0,
+    )
+    afc_harmonics: int = param(
+        2, "-", "assumption A21", "harmonics of the estimated frequency it cancels", ge=1, le=4
+    )
+    afc_min_hz: float = param(
+        0.05, "Hz", "assumption A21", "lowest head-motion frequency it follows", gt=0.0
+    )
+    afc_max_hz: float = param(
+        1.0, "Hz", "assumption A21", "highest head-motion frequency it follows", gt=0.0
+    )
+    afc_hysteresis_mm: float = param(
+        0.02,
+        "mm",
+        "assumption A21",
+        "band around the estimate's mean that a zero crossing must cross (noise immunity)",
+        gt=0.0,
+    )
+    afc_limit_mm: float = param(
+        3.0, "mm", "assumption A21", "largest amplitude per harmonic it may learn", gt=0.0
+    )
+    afc_leakage_per_s: float = param(
+        0.02,
+        "1/s",
+        "assumption A21",
+        "leakage of the learned amplitudes: what it learned fades when the motion changes",
+        ge=0.0,
+    )
+    afc_nominal_hz: float = param(
+        0.25,
+        "Hz",
+        "assumption A21",
+        "frequency at which headmotion design analyses the canceller, frozen (respiration)",
+        gt=0.0,
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> CompensatorConfig:
+        if self.afc_min_hz >= self.afc_max_hz:
+            raise ValueError(
+                f"compensators.afc_min_hz = {self.afc_min_hz} must be below afc_max_hz = "
+                f"{self.afc_max_hz}"
+            )
+        return self
+
+
 class ExperimentConfig(Section):
     """The paper's sine tests (Tables 1-2, Fig. 5)."""
 
@@ -932,6 +1039,7 @@ class Config(Section):
     motion_controller: MotionControllerConfig = MotionControllerConfig()
     force_controller: ForceControllerConfig = ForceControllerConfig()
     dob: DobConfig = DobConfig()
+    compensators: CompensatorConfig = CompensatorConfig()
     experiment: ExperimentConfig = ExperimentConfig()
     design: DesignConfig = DesignConfig()
     procedure: ProcedureConfig = ProcedureConfig()
@@ -954,6 +1062,15 @@ class Config(Section):
                 f"Nyquist frequency {nyquist:g} Hz of simulation.control_period_s = "
                 f"{self.simulation.control_period_s}"
             )
+        compensators = self.compensators
+        for name in ("binomial_frequency_hz", "lead_rolloff_hz", "kalman_bandwidth_hz"):
+            value = getattr(compensators, name)
+            if value >= nyquist:
+                raise ValueError(
+                    f"compensators.{name} = {value} must be below the Nyquist frequency "
+                    f"{nyquist:g} Hz of simulation.control_period_s = "
+                    f"{self.simulation.control_period_s}"
+                )
         return self
 
     @property

@@ -164,3 +164,16 @@ def filter_step(
         state[s_at + i] = state[s_at + i + 1] + p[p_at + DF_B + i + 1] * u - p[p_at + DF_A + i] * y
     state[s_at + n - 1] = p[p_at + DF_B + n] * u - p[p_at + DF_A + n - 1] * y
     return y
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def filter_dc_gain(p: NDArray[np.float64], p_at: int = 0) -> float:
+    """The DC gain ``b(1)/a(1)`` of a packed :class:`DigitalFilter`."""
+    n = int(p[p_at + DF_ORDER])
+    numerator = 0.0
+    denominator = 1.0
+    for i in range(n + 1):
+        numerator += p[p_at + DF_B + i]
+    for i in range(n):
+        denominator += p[p_at + DF_A + i]
+    return numerator / denominator

@@ -131,7 +131,7 @@ def noise_gains(config: Config, models: LoopModels) -> dict[str, float]:
         "q_inverse_peak_mm_per_n": peak,
         "q_inverse_rms_mm_per_n": white_noise_gain(q_inverse),
     }
-    for mode in (Mode.FORCE, Mode.FORCE_DOB):
+    for mode in FORCE_MODES:
         path = models.closed_loop(mode)[1, 1]  # n -> x_ref
         discrete = ct.sample_system(ct.ss(path), ts, method="tustin")
         gain = white_noise_gain(
@@ -172,6 +172,10 @@ def inner_loop(config: Config, models: LoopModels) -> dict[str, Any]:
     }
 
 
+FORCE_MODES = tuple(mode for mode in Mode if mode != Mode.NONE)
+"""The modes with an outer (force) loop: the paper's two and ours."""
+
+
 def design_summary(config: Config) -> dict[str, Any]:
     """Everything ``headmotion design`` reports (without the robustness map)."""
     models = LoopModels.from_config(config)
@@ -179,7 +183,7 @@ def design_summary(config: Config) -> dict[str, Any]:
     inner = inner_loop(config, models)
     f_gmc = inner["bandwidth_hz"]
     outer: dict[str, Any] = {}
-    for mode in (Mode.FORCE, Mode.FORCE_DOB):
+    for mode in FORCE_MODES:
         stable, rightmost = is_stable(models, mode)
         outer[mode.label] = {
             **Margins.of(models.position_reference_loop(mode)).as_dict(),
@@ -204,12 +208,7 @@ def design_summary(config: Config) -> dict[str, Any]:
         "outer_loop": outer,
         "noise_gain": noise_gains(config, models),
         "disturbance_to_force": [
-            {
-                "frequency_hz": float(f),
-                "none": float(responses[Mode.NONE][i]),
-                "force": float(responses[Mode.FORCE][i]),
-                "force+dob": float(responses[Mode.FORCE_DOB][i]),
-            }
+            {"frequency_hz": float(f), **{m.label: float(responses[m][i]) for m in Mode}}
             for i, f in enumerate(grid)
         ],
     }

@@ -1,25 +1,31 @@
 """The loops of Fig. 3 as python-control transfer functions, built from the same config.
 
 The linear part of every block comes from the same objects the simulator packs
-(:class:`~headmotion.plant.stage.StageModel`, the LQR gains, the PIDF, the Q-filter, P_fn and
-the true P_f), so the frequency-domain predictions and the time-domain simulation cannot drift
-apart. Friction, its compensation, the sliding-mode term, noise, quantisation, saturation and
-contact loss are outside this linear picture.
+(:class:`~headmotion.plant.stage.StageModel`, the LQR gains, the PIDF, the estimators and
+feed-forwards of :mod:`headmotion.control.compensators`, P_fn and the true P_f), so the
+frequency-domain predictions and the time-domain simulation cannot drift apart. Friction, its
+compensation, the sliding-mode term, noise, quantisation, saturation and contact loss are
+outside this linear picture; the adaptive canceller is analysed frozen at
+``[compensators] afc_nominal_hz``, where it is the linear filter ``sum g s/(s^2 + (h w)^2)``
+in parallel with C_f.
 
-With ``F = P_f (x - d)``, ``x = G_m x_ref`` and ``L = C_f G_m P_f``, the disturbance-to-force
-responses are::
+With ``F = P_f (x - d)``, ``x = G_m x_ref``, ``L = C_f G_m P_f`` and, in a compensating mode,
+``d_hat = E_x x - E_F F`` fed forward through ``H``, the disturbance-to-force responses are::
 
     none        F/D = -P_f
     force       F/D = -P_f / (1 + L)
-    force+dob   F/D = -P_f (1 - G_m Q) / (1 - G_m Q + P_f G_m (C_f + Q P_fn^-1))
+    compensating
+                F/D = -P_f (1 - G_m H E_x) / (1 - G_m H E_x + P_f G_m (C_f + H E_F))
 
-and the last equals ``-P_f (1 - G_m Q) / (1 + L)`` when ``P_f = P_fn``.
+which for the paper's DOB (``E_x = Q``, ``E_F = Q/P_fn``, ``H = 1``) is
+``-P_f (1 - G_m Q) / (1 - G_m Q + P_f G_m (C_f + Q P_fn^-1))``, and equals
+``-P_f (1 - G_m Q) / (1 + L)`` when ``P_f = P_fn``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import control as ct
 import numpy as np
@@ -34,6 +40,17 @@ Complex = NDArray[np.complex128]
 
 
 @dataclass(frozen=True)
+class CompensatorBlocks:
+    """The linear blocks of a compensating mode: ``d_hat = E_x x - E_F F``, ``H`` on the
+    estimate, and any extra controller in parallel with C_f on the force error."""
+
+    position_filter: ct.TransferFunction
+    force_filter: ct.TransferFunction
+    feedforward: ct.TransferFunction
+    learning: ct.TransferFunction | None = None
+
+
+@dataclass(frozen=True)
 class LoopModels:
     """Continuous transfer functions of every linear block in the cascade."""
 
@@ -43,10 +60,16 @@ class LoopModels:
     nominal_membrane: ct.TransferFunction
     membrane: ct.TransferFunction
     q_filter: ct.TransferFunction
+    compensators: dict[Mode, CompensatorBlocks] = field(default_factory=dict)
 
     @classmethod
-    def from_config(cls, config: Config) -> LoopModels:
-        """The linear loop models of ``config`` (true membrane with its stiffness ratio)."""
+    def from_config(cls, config: Config, with_compensators: bool = True) -> LoopModels:
+        """The linear loop models of ``config`` (true membrane with its stiffness ratio).
+
+        ``with_compensators`` also builds the blocks of every compensating mode (the paper's
+        DOB among them); without, only ``force+dob`` can be analysed (that is what the
+        construction of the lead feed-forward needs, to avoid a circle).
+        """
         s = ct.tf("s")
         stage = config.stage
         pole = stage.pole_rad_s + stage.gain_mm_per_v_s2 * stage.viscous_v_s_per_mm
@@ -60,27 +83,59 @@ class LoopModels:
         )
         num, den = config.membrane.true_coefficients()
         q = QFilter(config.dob.natural_frequency_hz, config.dob.quality_factor)
-        return cls(
+        nominal = ct.tf(config.membrane.nominal_numerator, config.membrane.nominal_denominator)
+        models = cls(
             stage=ct.tf([stage.gain_mm_per_v_s2], [1.0, pole, 0.0]),
             motion_controller=gains.kp + gains.ki / s + derivative,
             force_controller=force.kp_mm_per_n + force.ki_mm_per_n_s / s + force_derivative,
-            nominal_membrane=ct.tf(
-                config.membrane.nominal_numerator, config.membrane.nominal_denominator
-            ),
+            nominal_membrane=nominal,
             membrane=ct.tf(num, den),
             q_filter=q.transfer_function(),
+            compensators={
+                Mode.FORCE_DOB: CompensatorBlocks(
+                    q.transfer_function(),
+                    ct.minreal(q.transfer_function() / nominal, verbose=False),
+                    ct.tf([1.0], [1.0]),
+                )
+            },
         )
+        if not with_compensators:
+            return models
+        from headmotion.control.cascade import Cascade
+
+        motion_loop = models.inner_closed_loop
+        blocks = {}
+        for mode in Mode:
+            if not mode.compensates:
+                continue
+            cascade = Cascade.from_config(config, mode, motion_loop=motion_loop)
+            position_filter, force_filter = cascade.observer.transfer_functions()
+            blocks[mode] = CompensatorBlocks(
+                position_filter,
+                force_filter,
+                ct.tf(list(cascade.feedforward[0]), list(cascade.feedforward[1])),
+                cascade.canceller.transfer_function(config.compensators.afc_nominal_hz)
+                if cascade.canceller is not None
+                else None,
+            )
+        return replace(models, compensators=blocks)
 
     def with_membrane(self, membrane: ct.TransferFunction) -> LoopModels:
         """The same loops acting on a different true membrane."""
-        return LoopModels(
-            self.stage,
-            self.motion_controller,
-            self.force_controller,
-            self.nominal_membrane,
-            membrane,
-            self.q_filter,
-        )
+        return replace(self, membrane=membrane)
+
+    def blocks(self, mode: Mode) -> CompensatorBlocks:
+        """The blocks of compensating ``mode``."""
+        try:
+            return self.compensators[mode]
+        except KeyError:
+            raise ValueError(f"mode {mode.label} has no compensator blocks here") from None
+
+    def effective_force_controller(self, mode: Mode) -> ct.TransferFunction:
+        """C_f, plus the canceller frozen at its nominal frequency in ``force+dob3+lead+afc``."""
+        if mode.compensates and self.blocks(mode).learning is not None:
+            return self.force_controller + self.blocks(mode).learning
+        return self.force_controller
 
     @property
     def inner_open_loop(self) -> ct.TransferFunction:
@@ -102,47 +157,54 @@ class LoopModels:
     def position_reference_loop(self, mode: Mode) -> ct.TransferFunction:
         """The return ratio of the outer loop broken at the position reference x_ref.
 
-        ``force``: C_f P_f G_m. ``force+dob``: G_m (C_f P_f + Q P_f / P_fn - Q), which holds the
-        DOB's internal positive-feedback path; it reduces to the force-only loop when
-        P_f = P_fn, and differs from it by ``G_m Q (P_f/P_fn - 1)`` otherwise.
+        ``force``: C_f P_f G_m. Compensating: ``G_m (C_f P_f + H E_F P_f - H E_x)``, which
+        holds the estimator's internal positive-feedback path (for the DOB: ``G_m (C_f P_f +
+        Q P_f / P_fn - Q)``); it reduces to the force-only loop when the estimator's model is
+        exact (``E_F P_f = E_x``), and differs from it by ``G_m H (E_F P_f - E_x)`` otherwise.
         """
         gm = self.inner_closed_loop
-        loop = self.force_controller * self.membrane
-        if mode == Mode.FORCE_DOB:
-            loop = loop + self.q_filter * self.membrane / self.nominal_membrane - self.q_filter
-        elif mode != Mode.FORCE:
-            raise ValueError("the outer loop exists only in modes force and force+dob")
+        if mode == Mode.FORCE:
+            loop = self.force_controller * self.membrane
+        elif mode.compensates:
+            blocks = self.blocks(mode)
+            loop = (
+                self.effective_force_controller(mode) * self.membrane
+                + blocks.feedforward * blocks.force_filter * self.membrane
+                - blocks.feedforward * blocks.position_filter
+            )
+        else:
+            raise ValueError("the outer loop exists only in the force modes")
         return ct.minreal(gm * loop, verbose=False)
 
     def closed_loop(self, mode: Mode) -> ct.StateSpace:
         """The whole loop as one state-space system, built block by block.
 
         Inputs ``[d, n]`` (head motion, mm; force-sensor noise, N); outputs ``[F, x_ref,
-        estimate_error]`` (true force, N; position reference, mm; d_hat - d, mm). The DOB runs
-        in every mode; it feeds x_ref only in ``force+dob``.
+        estimate_error]`` (true force, N; position reference, mm; d_hat - d, mm). The
+        estimator runs in every mode (the paper's DOB outside the compensating modes); it
+        feeds x_ref only in a compensating mode.
         """
-        feedforward = 1.0 if mode == Mode.FORCE_DOB else 0.0
+        blocks = self.blocks(mode if mode.compensates else Mode.FORCE_DOB)
+        feedforward = 1.0 if mode.compensates else 0.0
         force_gain = 0.0 if mode == Mode.NONE else 1.0
-        blocks = [
+        controller = (
+            self.effective_force_controller(mode) if mode.compensates else (self.force_controller)
+        )
+        parts = [
             ct.ss(self.inner_closed_loop, inputs="x_ref", outputs="x"),
-            ct.ss(self.force_controller, inputs="force_error", outputs="u_f"),
+            ct.ss(controller, inputs="force_error", outputs="u_f"),
             ct.ss(self.membrane, inputs="indentation", outputs="F"),
-            ct.ss(self.q_filter, inputs="x", outputs="q_x"),
-            ct.ss(
-                ct.minreal(self.q_filter / self.nominal_membrane, verbose=False),
-                inputs="F_measured",
-                outputs="q_f",
-            ),
+            ct.ss(blocks.position_filter, inputs="x", outputs="q_x"),
+            ct.ss(blocks.force_filter, inputs="F_measured", outputs="q_f"),
+            ct.ss(blocks.feedforward, inputs="d_hat", outputs="u_ff"),
             ct.summing_junction(["x", "-d"], "indentation"),
             ct.summing_junction(["F", "n"], "F_measured"),
             ct.summing_junction(["-F_measured"], "force_error"),
             ct.summing_junction(["q_x", "-q_f"], "d_hat"),
             ct.summing_junction(["d_hat", "-d"], "estimate_error"),
-            ct.ss(
-                [], [], [], [[force_gain, feedforward]], inputs=["u_f", "d_hat"], outputs="x_ref"
-            ),
+            ct.ss([], [], [], [[force_gain, feedforward]], inputs=["u_f", "u_ff"], outputs="x_ref"),
         ]
-        return ct.interconnect(blocks, inputs=["d", "n"], outputs=["F", "x_ref", "estimate_error"])
+        return ct.interconnect(parts, inputs=["d", "n"], outputs=["F", "x_ref", "estimate_error"])
 
     def responses(self, frequency_hz: ArrayLike) -> dict[str, Complex]:
         """Frequency responses of every block at ``frequency_hz``."""
@@ -161,28 +223,44 @@ class LoopModels:
     def disturbance_to_force(self, mode: Mode, frequency_hz: ArrayLike) -> Complex:
         """F/D(j w) for ``mode``, N/mm."""
         r = self.responses(frequency_hz)
-        pf, gm, cf, q, pfn = r["P_f"], r["G_m"], r["C_f"], r["Q"], r["P_fn"]
+        pf, gm, cf = r["P_f"], r["G_m"], r["C_f"]
         if mode == Mode.NONE:
             return -pf
         if mode == Mode.FORCE:
             return -pf / (1.0 + cf * gm * pf)
-        residual = 1.0 - gm * q
-        return -pf * residual / (residual + pf * gm * (cf + q / pfn))
+        ex, ef, h, cf = self._compensator_responses(mode, frequency_hz)
+        residual = 1.0 - gm * h * ex
+        return -pf * residual / (residual + pf * gm * (cf + h * ef))
 
-    def estimation_error(self, frequency_hz: ArrayLike) -> Complex:
-        """(d_hat - d)/D(j w) with the DOB compensating (mode ``force+dob``)."""
+    def _compensator_responses(
+        self, mode: Mode, frequency_hz: ArrayLike
+    ) -> tuple[Complex, Complex, Complex, Complex]:
+        jw = 2j * math.pi * np.atleast_1d(np.asarray(frequency_hz, dtype=float))
+        blocks = self.blocks(mode)
+        return (
+            np.asarray(blocks.position_filter(jw)),
+            np.asarray(blocks.force_filter(jw)),
+            np.asarray(blocks.feedforward(jw)),
+            np.asarray(self.effective_force_controller(mode)(jw)),
+        )
+
+    def estimation_error(self, frequency_hz: ArrayLike, mode: Mode = Mode.FORCE_DOB) -> Complex:
+        """(d_hat - d)/D(j w) with ``mode`` compensating (default ``force+dob``)."""
         r = self.responses(frequency_hz)
-        gm, cf, q, pfn = r["G_m"], r["C_f"], r["Q"], r["P_fn"]
-        force = self.disturbance_to_force(Mode.FORCE_DOB, frequency_hz)
-        position = -gm * (cf + q / pfn) * force / (1.0 - gm * q)
-        return q * position - q * force / pfn - 1.0
+        gm = r["G_m"]
+        ex, ef, h, cf = self._compensator_responses(mode, frequency_hz)
+        force = self.disturbance_to_force(mode, frequency_hz)
+        position = -gm * (cf + h * ef) * force / (1.0 - gm * h * ex)
+        return ex * position - ef * force - 1.0
 
     def sine_rms(self, mode: Mode, frequency_hz: float, amplitude_mm: float) -> float:
         """Steady-state RMS force error for a sine head motion: ``|F/D| A / sqrt(2)``, N."""
         gain = abs(self.disturbance_to_force(mode, frequency_hz)[0])
         return float(gain * amplitude_mm / math.sqrt(2.0))
 
-    def estimation_rms_um(self, frequency_hz: float, amplitude_mm: float) -> float:
+    def estimation_rms_um(
+        self, frequency_hz: float, amplitude_mm: float, mode: Mode = Mode.FORCE_DOB
+    ) -> float:
         """Steady-state RMS of ``d_hat - d`` for a sine head motion, in µm."""
-        gain = abs(self.estimation_error(frequency_hz)[0])
+        gain = abs(self.estimation_error(frequency_hz, mode)[0])
         return float(1000.0 * gain * amplitude_mm / math.sqrt(2.0))

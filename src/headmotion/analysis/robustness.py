@@ -12,7 +12,7 @@ points are re-run in the time-domain simulator to check the map
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -77,3 +77,30 @@ def robustness_map(config: Config, on_point: Callable[[], None] | None = None) -
         ).tolist(),
         "worst_case": worst,
     }
+
+
+ROBUST_STIFFNESS = (0.5, 2.0)
+"""The membrane stiffness range, as P_f / P_fn, over which a mode counts as robustly stable."""
+
+
+def stiffness_robustness(
+    config: Config, modes: Sequence[Mode], points: int = 9
+) -> dict[str, dict[str, Any]]:
+    """Per mode: whether its linear loop is stable for every membrane ``P_f = k P_fn`` with k
+    on a log grid over :data:`ROBUST_STIFFNESS` (damping as configured), and the rightmost
+    closed-loop pole found."""
+    result: dict[str, dict[str, Any]] = {
+        mode.label: {"stable": True, "rightmost_pole_real": -math.inf} for mode in modes
+    }
+    for k in np.geomspace(*ROBUST_STIFFNESS, points):
+        models = LoopModels.from_config(
+            with_membrane(config, float(k), config.membrane.damping_scale)
+        )
+        for mode in modes:
+            stable, rightmost = is_stable(models, mode)
+            entry = result[mode.label]
+            entry["stable"] = entry["stable"] and stable
+            entry["rightmost_pole_real"] = max(entry["rightmost_pole_real"], rightmost)
+    for entry in result.values():
+        entry["stiffness_range"] = list(ROBUST_STIFFNESS)
+    return result

@@ -6,6 +6,7 @@ from headmotion.cli import paper as _paper  # noqa: F401
 from headmotion.cli import design as _design  # noqa: F401
 from headmotion.cli import identify as _identify  # noqa: F401
 from headmotion.cli import procedure as _procedure  # noqa: F401
+from headmotion.cli import compare as _compare  # noqa: F401
 from headmotion.cli import runtime as _runtime  # noqa: F401
 
 # isort: on

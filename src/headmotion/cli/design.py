@@ -32,8 +32,8 @@ OutOption = Annotated[Path, typer.Option("--out", help="Output directory.", file
 
 def run_design(config: Config) -> dict[str, Any]:
     """Summary, robustness map and simulator cross-check, with progress on stderr."""
-    from headmotion.analysis.design import design_summary
-    from headmotion.analysis.robustness import robustness_map
+    from headmotion.analysis.design import FORCE_MODES, design_summary
+    from headmotion.analysis.robustness import robustness_map, stiffness_robustness
     from headmotion.experiments.robustness import cross_check
 
     design = config.design
@@ -50,7 +50,13 @@ def run_design(config: Config) -> dict[str, Any]:
             completed=0,
         )
         checks = cross_check(config, on_point=lambda: progress.advance(task))
-    return {**summary, "robustness": {**robustness, "cross_check": checks}}
+        progress.update(task, description="stiffness robustness of every mode")
+        per_mode = stiffness_robustness(config, FORCE_MODES)
+    return {
+        **summary,
+        "robustness": {**robustness, "cross_check": checks},
+        "stiffness_robustness": per_mode,
+    }
 
 
 def _write_design_outputs(config: Config, result: dict[str, Any], out: Path) -> list[Path]:
@@ -115,7 +121,12 @@ def _print_summary(result: dict[str, Any]) -> None:
     table.add_row(
         "noise to x_ref",
         f"{noise['x_ref_rms_um_force+dob']:.2f} µm RMS with DOB "
-        f"({noise['x_ref_rms_um_force']:.2f} µm without)",
+        f"({noise['x_ref_rms_um_force']:.2f} µm without); "
+        + ", ".join(
+            f"{mode} {noise[f'x_ref_rms_um_{mode}']:.2f}"
+            for mode in result["outer_loop"]
+            if mode not in ("force", "force+dob")
+        ),
     )
     robustness = result["robustness"]
     agree = sum(p["predicted_stable"] == p["simulated_stable"] for p in robustness["cross_check"])
@@ -124,6 +135,13 @@ def _print_summary(result: dict[str, Any]) -> None:
         f"stable on {100 * robustness['stable_fraction']:.0f}% of the membrane grid; simulator "
         f"agrees at {agree}/{len(robustness['cross_check'])} points",
     )
+    for mode, entry in result["stiffness_robustness"].items():
+        low, high = entry["stiffness_range"]
+        verdict = "stable" if entry["stable"] else "[red]UNSTABLE[/]"
+        table.add_row(
+            f"P_f = k P_fn, k {low:g}-{high:g}, {mode}",
+            f"{verdict} (rightmost pole {entry['rightmost_pole_real']:.3f} 1/s)",
+        )
     console.print(table)
 
 

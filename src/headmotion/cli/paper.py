@@ -20,6 +20,7 @@ from headmotion.cli.app import (
 )
 from headmotion.config import load_config, to_toml
 from headmotion.errors import UserError
+from headmotion.plant.head import HEAD_MOTION_HELP
 
 
 @config_app.command("show")
@@ -80,7 +81,7 @@ def simulate(
         str,
         typer.Option(
             "--head-motion",
-            help="sine:FREQ_HZ:AMP_MM, or a CSV file with header time_s,displacement_mm.",
+            help=HEAD_MOTION_HELP + ".",
         ),
     ],
     duration: Annotated[

@@ -20,17 +20,17 @@ from headmotion.cli.app import (
 from headmotion.config import Config, load_config
 from headmotion.control.cascade import Mode
 from headmotion.errors import UserError
+from headmotion.plant.head import HEAD_MOTION_HELP
 
-PROCEDURE_MODES = ("force", "force+dob")
+PROCEDURE_MODES = tuple(m.label for m in Mode if m != Mode.NONE)
 
 
-def compensation_mode(text: str) -> Mode:
-    """``--mode`` for a procedure: a mode that holds a contact force."""
-    if text not in PROCEDURE_MODES:
-        raise UserError(
-            f"--mode {text!r}: the procedure needs a compensation mode "
-            f"(allowed: {', '.join(PROCEDURE_MODES)})"
-        )
+def compensation_mode(text: str, allow_none: bool = False) -> Mode:
+    """``--mode``: a mode that holds a contact force (or any mode, with ``allow_none``)."""
+    allowed = tuple(m.label for m in Mode) if allow_none else PROCEDURE_MODES
+    if text not in allowed:
+        need = "" if allow_none else "the procedure needs a compensation mode "
+        raise UserError(f"--mode {text!r}: {need}(allowed: {', '.join(allowed)})")
     return Mode.parse(text)
 
 
@@ -46,13 +46,17 @@ def count_option(option: str, text: str, low: int = 1) -> int:
 
 
 ModeOption = Annotated[
-    str, typer.Option("--mode", help="Compensation from the touch on: force or force+dob.")
+    str,
+    typer.Option(
+        "--mode",
+        help="Compensation from the touch on: " + ", ".join(PROCEDURE_MODES) + ".",
+    ),
 ]
 HeadMotionOption = Annotated[
     str | None,
     typer.Option(
         "--head-motion",
-        help="sine:FREQ_HZ:AMP_MM or a CSV file (default: procedure.head_motion).",
+        help=HEAD_MOTION_HELP + " (default: procedure.head_motion).",
     ),
 ]
 

@@ -2,12 +2,15 @@
 
 Every sample:
 
-1. the DOB estimates the head motion, ``d_hat = Q x - Q P_fn^-1 F`` (it runs in every mode, so
-   its estimate is always available and a mode switch starts from a settled observer);
+1. the estimator estimates the head motion, ``d_hat = E_x x - E_F F`` (the paper's DOB:
+   ``Q x - Q P_fn^-1 F``); it runs in every mode, so its estimate is always available and a
+   mode switch starts from a settled observer;
 2. the position reference is
    * ``none``: the stage is held where it was at the start (no force control),
    * ``force``: ``x_ref = C_f (F_ref - F)``,
-   * ``force+dob``: ``x_ref = C_f (F_ref - F) + d_hat``;
+   * the compensating modes (``force+dob`` and ours, :mod:`headmotion.control.compensators`):
+     ``x_ref = C_f (F_ref - F) + H d_hat`` (+ the adaptive canceller's output), with
+     ``H = 1`` in ``force+dob``;
    the force controller's output is limited to the stage travel, with anti-windup;
 3. the composite motion controller turns ``x_ref - x`` into the stage command.
 
@@ -19,52 +22,103 @@ views, so a sample does no reference counting.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import control as ct
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
 from headmotion.config import Config
-from headmotion.control import dob, motion, pid
+from headmotion.control import dob, learning, motion, pid
+from headmotion.control.compensators import (
+    IDENTITY,
+    KalmanDesign,
+    LinearEstimator,
+    Rational,
+    binomial_q,
+    motion_inverse,
+    q_estimator,
+)
 from headmotion.control.dob import DisturbanceObserver
+from headmotion.control.learning import AdaptiveCanceller
 from headmotion.control.motion import MotionController
 from headmotion.control.pid import PIDF
 from headmotion.layout import packed, span
+from headmotion.lti import (
+    DF_PARAMS,
+    MAX_ORDER,
+    DigitalFilter,
+    StateSpace,
+    filter_dc_gain,
+    filter_step,
+)
 
 
 class Mode(enum.IntEnum):
-    """Compensation modes of the cascade."""
+    """Compensation modes of the cascade (see :mod:`headmotion.control.compensators`)."""
 
     NONE = 0
     FORCE = 1
     FORCE_DOB = 2
+    FORCE_DOB3 = 3
+    FORCE_DOB3_LEAD = 4
+    FORCE_KALMAN = 5
+    FORCE_LEARNING = 6
 
     @property
     def label(self) -> str:
         """The name used on the command line and in outputs."""
         return MODE_LABELS[self]
 
+    @property
+    def compensates(self) -> bool:
+        """Whether the mode feeds a head-motion estimate forward (every mode past ``force``)."""
+        return self >= Mode.FORCE_DOB
+
     @classmethod
     def parse(cls, text: str) -> Mode:
-        """A mode from its label (``none``, ``force`` or ``force+dob``)."""
+        """A mode from its label (``none``, ``force``, ``force+dob``, ...)."""
         for mode, label in MODE_LABELS.items():
             if text == label:
                 return mode
         raise ValueError(text)
 
 
-MODE_LABELS = {Mode.NONE: "none", Mode.FORCE: "force", Mode.FORCE_DOB: "force+dob"}
+MODE_LABELS = {
+    Mode.NONE: "none",
+    Mode.FORCE: "force",
+    Mode.FORCE_DOB: "force+dob",
+    Mode.FORCE_DOB3: "force+dob3",
+    Mode.FORCE_DOB3_LEAD: "force+dob3+lead",
+    Mode.FORCE_KALMAN: "force+kf",
+    Mode.FORCE_LEARNING: "force+dob3+lead+afc",
+}
+PAPER_MODES = (Mode.NONE, Mode.FORCE, Mode.FORCE_DOB)
+"""The modes of the paper; the others are ours (docs/compensators.md)."""
 
 
 class CascadeParams(NamedTuple):
     """Parameter layout: field sizes (see :mod:`headmotion.layout`)."""
 
     desired_force: int = 1  # N, the configured contact force
+    contact_threshold: int = 1  # N; below it the feed-forward coasts (0: never, the paper's)
+    seek_step: int = 1  # mm per sample the feed-forward advances while contact is lost
     motion: int = motion.N_PARAMS
     force: int = pid.N_PARAMS
-    dob: int = dob.N_PARAMS
+    dob: int = dob.N_PARAMS  # the head-motion estimator: E_x and E_F (the DOB's Q and Q/P_fn)
+    feedforward: int = DF_PARAMS  # H, on the estimate
+    learning: int = learning.N_PARAMS  # the adaptive canceller (enabled in force+dob3+lead+afc)
+    # the filters' states settled at a unit constant input (E_x, E_F, H), for a re-settle at
+    # the touch; all zero in the paper's modes, which do not re-settle
+    settle_position: int = MAX_ORDER
+    settle_force: int = MAX_ORDER
+    settle_feedforward: int = MAX_ORDER
+    resettle: int = 1
+    blend_step: int = 1  # per sample, of the feed-forward's fade-in after the touch
+    indentation_floor: int = 1  # mm; our modes keep x_ref this far past the estimate (0: off)
 
 
 class CascadeState(NamedTuple):
@@ -76,26 +130,72 @@ class CascadeState(NamedTuple):
     force_setpoint: int = 1  # in: F_ref of the force modes, N
     reference_offset: int = 1  # in: feed-forward added to x_ref in the force modes, mm
     motion: int = motion.N_STATE
+    feedforward_output: int = 1  # out: H d_hat, mm
+    learned_output: int = 1  # out: the adaptive canceller's feed-forward, mm
+    held_estimate: int = 1  # the estimate fed forward (seeking while contact is lost), mm
+    contact_lost: int = 1  # 1 while the measured force is below the contact threshold
+    blend: int = 1  # 0..1, the share of the feed-forward's change since the touch applied
+    engaged_feedforward: int = 1  # the feed-forward at the touch, mm
     force: int = pid.N_STATE
     dob: int = dob.N_STATE
+    feedforward: int = MAX_ORDER
+    learning: int = learning.N_STATE
 
 
 PARAMS, N_PARAMS = packed(CascadeParams)
 STATE, N_STATE = packed(CascadeState)
 
 
+def estimator_for(config: Config, mode: Mode) -> DisturbanceObserver | LinearEstimator:
+    """The head-motion estimator of ``mode`` (the paper's DOB for the paper's modes)."""
+    if mode in (Mode.FORCE_DOB3, Mode.FORCE_DOB3_LEAD, Mode.FORCE_LEARNING):
+        return q_estimator(config, binomial_q(config.compensators.binomial_frequency_hz))
+    if mode == Mode.FORCE_KALMAN:
+        return KalmanDesign.from_config(config).estimator(config)
+    return DisturbanceObserver.from_config(config)
+
+
+def feedforward_for(
+    config: Config, mode: Mode, motion_loop: ct.TransferFunction | None = None
+) -> Rational:
+    """H(s) of ``mode``: the inverse of the motion loop G_m for the lead modes, else 1.
+
+    ``motion_loop`` is G_m if the caller has it (the loop analysis), else it is built here.
+    """
+    if mode not in (Mode.FORCE_DOB3_LEAD, Mode.FORCE_KALMAN, Mode.FORCE_LEARNING):
+        return IDENTITY
+    if motion_loop is None:
+        from headmotion.analysis.loops import LoopModels  # the one construction of G_m
+
+        motion_loop = LoopModels.from_config(config, with_compensators=False).inner_closed_loop
+    return motion_inverse(motion_loop, config.compensators.lead_rolloff_hz)
+
+
 @dataclass(frozen=True)
 class Cascade:
-    """The whole device controller: force PIDF, DOB and composite motion controller."""
+    """The whole device controller: force PIDF, head-motion estimator, its feed-forward and
+    the composite motion controller, for one compensation mode."""
 
     motion_controller: MotionController
     force_controller: PIDF
-    observer: DisturbanceObserver
+    observer: DisturbanceObserver | LinearEstimator
+    feedforward: Rational
+    canceller: AdaptiveCanceller | None
     desired_force: float
+    contact_threshold: float = 0.0
+    seek_speed: float = 0.0
+    engage_s: float = 0.0
+    indentation_floor: float = 0.0
 
     @classmethod
-    def from_config(cls, config: Config) -> Cascade:
-        """The cascade of ``config``."""
+    def from_config(
+        cls,
+        config: Config,
+        mode: Mode = Mode.FORCE_DOB,
+        motion_loop: ct.TransferFunction | None = None,
+    ) -> Cascade:
+        """The cascade of ``config`` with the estimator and feed-forward of ``mode``
+        (``motion_loop``: G_m, when the caller has built it)."""
         force = config.force_controller
         return cls(
             motion_controller=MotionController.from_config(config),
@@ -108,28 +208,67 @@ class Cascade:
                 out_min=config.stage.travel_min_mm,
                 out_max=config.stage.travel_max_mm,
             ),
-            observer=DisturbanceObserver.from_config(config),
+            observer=estimator_for(config, mode),
+            feedforward=feedforward_for(config, mode, motion_loop),
+            canceller=(
+                AdaptiveCanceller.from_config(config) if mode == Mode.FORCE_LEARNING else None
+            ),
             desired_force=force.desired_force_n,
+            contact_threshold=(
+                0.0 if mode in PAPER_MODES else config.compensators.contact_threshold_n
+            ),
+            seek_speed=config.compensators.seek_speed_mm_s,
+            engage_s=config.compensators.engage_s,
+            indentation_floor=config.compensators.indentation_floor_mm,
+        )
+
+    def feedforward_filter(self) -> DigitalFilter:
+        """H at the control rate (Tustin, as the estimator)."""
+        if self.feedforward == IDENTITY:
+            return DigitalFilter(np.ones(1), np.ones(1))
+        ts = self.force_controller.ts
+        return DigitalFilter.from_state_space(
+            StateSpace.from_tf(list(self.feedforward[0]), list(self.feedforward[1])).discretize(
+                ts, "tustin"
+            )
         )
 
     def params(self) -> NDArray[np.float64]:
         """The packed parameter vector read by :func:`cascade_step`."""
         p = np.zeros(N_PARAMS)
         p[PARAMS.desired_force] = self.desired_force
+        p[PARAMS.contact_threshold] = self.contact_threshold
+        p[PARAMS.seek_step] = self.seek_speed * self.force_controller.ts
         p[span(CascadeParams, "motion")] = self.motion_controller.params()
         p[span(CascadeParams, "force")] = self.force_controller.params()
         p[span(CascadeParams, "dob")] = self.observer.params()
+        p[span(CascadeParams, "feedforward")] = self.feedforward_filter().packed()
+        if self.canceller is not None:
+            p[span(CascadeParams, "learning")] = self.canceller.params()
+        if self.contact_threshold > 0.0:  # our modes
+            unit = self.observer.initial_state(1.0, 1.0)
+            p[span(CascadeParams, "settle_position")] = unit[:MAX_ORDER]
+            p[span(CascadeParams, "settle_force")] = unit[MAX_ORDER:]
+            p[span(CascadeParams, "settle_feedforward")] = self.feedforward_filter().steady_state(
+                1.0
+            )
+            p[PARAMS.resettle] = 1.0
+            p[PARAMS.blend_step] = self.force_controller.ts / max(self.engage_s, 1e-9)
+            p[PARAMS.indentation_floor] = self.indentation_floor
         return p
 
     def initial_state(self, mode: Mode, position: float, force: float) -> NDArray[np.float64]:
         """The controller in equilibrium with the stage at rest at ``position`` (mm) reading
-        ``force`` (N), the force error zero and the DOB settled.
+        ``force`` (N), the force error zero and the estimator settled.
         """
         state = np.zeros(N_STATE)
         estimate = self.observer.steady_estimate(position, force)
-        feedforward = estimate if mode == Mode.FORCE_DOB else 0.0
+        feedforward = estimate if mode.compensates else 0.0
         error = self.desired_force - force
         state[STATE.disturbance_estimate] = estimate
+        state[STATE.feedforward_output] = estimate
+        state[STATE.held_estimate] = estimate
+        state[STATE.blend] = 1.0
         state[STATE.position_reference] = position
         state[STATE.hold_position] = position
         state[STATE.force_setpoint] = self.desired_force
@@ -138,6 +277,9 @@ class Cascade:
             output=position - feedforward, error=error
         )
         state[span(CascadeState, "dob")] = self.observer.initial_state(position, force)
+        state[span(CascadeState, "feedforward")] = self.feedforward_filter().steady_state(estimate)
+        if self.canceller is not None:
+            state[span(CascadeState, "learning")] = self.canceller.initial_state(estimate)
         return state
 
 
@@ -155,7 +297,7 @@ class CascadeController:
     """
 
     def __init__(self, config: Config, mode: Mode, position: float, force: float) -> None:
-        cascade = Cascade.from_config(config)
+        cascade = Cascade.from_config(config, mode)
         self.mode = int(mode)
         self.params = cascade.params()
         self.state = cascade.initial_state(mode, position, force)
@@ -184,22 +326,81 @@ def cascade_step(
     The disturbance estimate and the position reference are left in ``state`` for logging.
     """
     estimate = dob.dob_step(p, state, position, force, PARAMS.dob, STATE.dob)
+    # Out of contact the force says nothing about the head: the estimate then follows the
+    # stage (F = 0), and feeding it forward would close a loop of gain ~1 around the stage.
+    # Our modes hold the last estimate in contact instead, and move it toward the membrane at
+    # a bounded speed until the force is back: a seek at a known speed, not a chase.
+    threshold = p[PARAMS.contact_threshold]
+    lost = mode >= 2 and threshold > 0.0 and not force >= threshold
+    regained = not lost and state[STATE.contact_lost] != 0.0
+    state[STATE.contact_lost] = 1.0 if lost else 0.0
+    if not lost:
+        state[STATE.held_estimate] = estimate
+    else:
+        state[STATE.held_estimate] += p[PARAMS.seek_step]
+    previous_feedforward = state[STATE.feedforward_output]
+    # the feed-forward and the canceller run in every mode, so a switch finds them settled
+    feedforward = filter_step(
+        p, state, state[STATE.held_estimate], PARAMS.feedforward, STATE.feedforward
+    )
+    error = state[STATE.force_setpoint] - force
+    if regained:
+        # bumpless: the force integral takes the step between the held and the live estimate
+        at = STATE.force + pid.INTEGRAL
+        state[at] -= (feedforward - previous_feedforward) / p[PARAMS.force + pid.KI]
+    # the canceller learns only from a force error it can act on: compensating, in contact
+    learning_error = error if mode >= 2 and not lost else math.nan
+    learned = learning.afc_step(p, state, estimate, learning_error, PARAMS.learning, STATE.learning)
     if mode == 0:
         reference = state[STATE.hold_position]
     else:
-        feedforward = estimate if mode == 2 else 0.0
-        reference = pid.pid_step(
-            p,
-            state,
-            state[STATE.force_setpoint] - force,
-            feedforward + state[STATE.reference_offset],
-            PARAMS.force,
-            STATE.force,
-        )
+        offset = state[STATE.reference_offset]
+        if mode >= 2:
+            if state[STATE.blend] >= 1.0:
+                offset += feedforward + learned
+            else:  # fading in after the touch (our modes)
+                engaged = state[STATE.engaged_feedforward]
+                offset += engaged + state[STATE.blend] * (feedforward - engaged) + learned
+                state[STATE.blend] = min(1.0, state[STATE.blend] + p[PARAMS.blend_step])
+        integral = state[STATE.force + pid.INTEGRAL]
+        reference = pid.pid_step(p, state, error, offset, PARAMS.force, STATE.force)
+        floor = p[PARAMS.indentation_floor]
+        if mode >= 2 and floor > 0.0 and not lost:
+            # never withdraw past the estimated membrane: the force falls as fast as the
+            # viscoelastic membrane relaxes, not by a separation
+            reference, kept = pid.limit_with_antiwindup(
+                reference,
+                p[PARAMS.force + pid.KI],
+                integral,
+                state[STATE.force + pid.INTEGRAL],
+                offset + floor,
+                math.inf,
+            )
+            state[STATE.force + pid.INTEGRAL] = kept
     command = motion.motion_step(p, state, reference, position, PARAMS.motion, STATE.motion)
     state[STATE.disturbance_estimate] = estimate
+    state[STATE.feedforward_output] = feedforward
+    state[STATE.learned_output] = learned
     state[STATE.position_reference] = reference
     return command
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def settle_estimator(
+    p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float
+) -> float:
+    """Put the estimator and the feed-forward filter in equilibrium with constant ``position``
+    and ``force``; returns the settled estimate ``E_x(0) x - E_F(0) F``."""
+    for i in range(MAX_ORDER):
+        state[STATE.dob + dob.Q_FILTER_STATE + i] = p[PARAMS.settle_position + i] * position
+        state[STATE.dob + dob.Q_INVERSE_STATE + i] = p[PARAMS.settle_force + i] * force
+    estimate = (
+        filter_dc_gain(p, PARAMS.dob + dob.Q_FILTER) * position
+        - filter_dc_gain(p, PARAMS.dob + dob.Q_INVERSE) * force
+    )
+    for i in range(MAX_ORDER):
+        state[STATE.feedforward + i] = p[PARAMS.settle_feedforward + i] * estimate
+    return estimate
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -211,9 +412,20 @@ def engage_force_control(
     The force controller's integral is set so that, for the current force error, its output
     equals the position reference the stage is following now; its derivative starts at rest.
     """
+    if p[PARAMS.resettle] != 0.0:
+        # our modes start from an estimator settled on the contact as it is now, so the
+        # approach's history (a moving stage, no force) leaves no transient in the estimate
+        position = state[STATE.motion + motion.PREV_POSITION]
+        estimate = settle_estimator(p, state, position, force)
+        state[STATE.disturbance_estimate] = estimate
+        state[STATE.held_estimate] = estimate
+        state[STATE.feedforward_output] = estimate
+        # and fade the feed-forward in: the touch's transient is the force loop's alone
+        state[STATE.engaged_feedforward] = estimate
+        state[STATE.blend] = 0.0
     feedforward = state[STATE.reference_offset]
-    if mode == 2:
-        feedforward += state[STATE.disturbance_estimate]
+    if mode >= 2:
+        feedforward += state[STATE.feedforward_output] + state[STATE.learned_output]
     error = state[STATE.force_setpoint] - force
     at = STATE.force
     ki = p[PARAMS.force + pid.KI]

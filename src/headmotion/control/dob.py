@@ -149,6 +149,11 @@ class DisturbanceObserver:
         """The estimate for constant inputs: ``x - F / P_fn(0)``."""
         return position - force * self.nominal_denominator[-1] / self.nominal_numerator[-1]
 
+    def transfer_functions(self) -> tuple[ct.TransferFunction, ct.TransferFunction]:
+        """Q and Q P_fn^-1 as python-control transfer functions (the estimator's E_x, E_F)."""
+        num, den = self.q_inverse_coefficients()
+        return self.q_filter.transfer_function(), ct.tf(num, den)
+
     @cached_property
     def packed(self) -> NDArray[np.float64]:
         """:meth:`params`, built once: the block is immutable, so :meth:`step` reuses it."""

@@ -159,30 +159,231 @@ def read_head_motion_csv(path: str | Path) -> RecordedMotion:
     return RecordedMotion(times, values, str(path))
 
 
+def schroeder_multisine(
+    frequencies_hz: tuple[float, ...], amplitudes_mm: tuple[float, ...]
+) -> Multisine:
+    """A multisine with Schroeder phases ``phi_k = -pi k (k - 1) / n``: a low crest factor,
+    so the tones add up to no more travel than needed."""
+    n = len(frequencies_hz)
+    phases = tuple(-math.pi * k * (k - 1) / n for k in range(1, n + 1))
+    return Multisine(tuple(amplitudes_mm), tuple(frequencies_hz), phases)
+
+
+GENERATED_RATE_HZ = 200.0
+"""Rate at which the generated sources are drawn (well above their content), then interpolated
+to the control rate like a record."""
+
+
+def _band_limited(
+    rng: np.random.Generator, n: int, rate_hz: float, corner_hz: float, rms: float
+) -> NDArray[np.float64]:
+    """Gaussian noise low-passed at ``corner_hz`` (4th-order Butterworth, forward-backward, so
+    zero-phase), scaled to ``rms``; zero mean."""
+    import scipy.signal
+
+    if rms == 0.0 or n < 2:
+        return np.zeros(n)
+    white = rng.standard_normal(n + 2000)
+    sos = scipy.signal.butter(4, corner_hz, fs=rate_hz, output="sos")
+    shaped = scipy.signal.sosfiltfilt(sos, white)[1000 : 1000 + n]
+    shaped -= shaped.mean()
+    return np.asarray(shaped * (rms / max(float(np.std(shaped)), 1e-300)), dtype=float)
+
+
+@dataclass(frozen=True)
+class BandLimitedNoise(RecordedMotion):
+    """Gaussian head motion, band-limited (A22): white noise through a 4th-order Butterworth
+    low-pass at ``bandwidth_hz``, scaled to ``rms_mm``, drawn from ``seed``."""
+
+    @classmethod
+    def generate(
+        cls, bandwidth_hz: float, rms_mm: float, seed: int, duration_s: float = 600.0
+    ) -> BandLimitedNoise:
+        """Draw the motion."""
+        rng = np.random.default_rng(seed)
+        n = round(duration_s * GENERATED_RATE_HZ) + 1
+        times = np.arange(n) / GENERATED_RATE_HZ
+        values = _band_limited(rng, n, GENERATED_RATE_HZ, bandwidth_hz, rms_mm)
+        return cls(times, values, f"noise {bandwidth_hz:g} Hz, {rms_mm:g} mm RMS, seed {seed}")
+
+    @property
+    def label(self) -> str:  # type: ignore[override]
+        return f"band-limited {self.source}"
+
+
+PHYSIOLOGICAL_PRESETS: dict[str, dict[str, float]] = {
+    # quiet breathing, seated: 15 breaths/min
+    "calm": {"breath_hz": 0.25, "breath_mm": 0.5},
+    # deep breathing, 12 breaths/min, a larger excursion and more variability
+    "deep": {"breath_hz": 0.2, "breath_mm": 1.0, "variability": 0.15, "drift_mm": 0.3},
+    # calm breathing with a startle of 2 mm in 150 ms at 25 s
+    "startle": {"breath_hz": 0.25, "breath_mm": 0.5, "event_mm": 2.0, "event_at_s": 25.0},
+    # calm breathing with a swallow: 1 mm over 300 ms at 25 s, back within 1.5 s
+    "swallow": {
+        "breath_hz": 0.25,
+        "breath_mm": 0.5,
+        "event_mm": 1.0,
+        "event_at_s": 25.0,
+        "event_rise_s": 0.3,
+        "event_return_s": 1.5,
+    },
+}
+PHYSIOLOGICAL_DEFAULTS: dict[str, float] = {
+    "breath_hz": 0.25,  # respiration, 12-18 per minute (A22)
+    "breath_mm": 0.5,  # amplitude of the breathing motion at the ear (A22)
+    "variability": 0.08,  # relative wander of the breathing rate and depth
+    "harmonic": 0.2,  # second harmonic, relative: inhalation and exhalation differ in shape
+    "drift_mm": 0.15,  # slow postural drift, RMS, below 0.02 Hz
+    "cardiac_hz": 1.2,
+    "cardiac_mm": 0.02,
+    "event_mm": 0.0,  # a sudden event (startle, swallow): peak displacement, signed
+    "event_at_s": 25.0,
+    "event_rise_s": 0.15,  # 100-300 ms (A22)
+    "event_return_s": 1.0,
+    "seed": 1.0,
+    "duration_s": 600.0,
+}
+
+
+@dataclass(frozen=True)
+class PhysiologicalMotion(RecordedMotion):
+    """Head motion of an awake, seated patient (assumption A22, docs/head-motion.md):
+
+    * breathing: a quasi-periodic motion at ``breath_hz`` whose rate and depth wander by
+      ``variability`` (band-limited below 0.05 Hz), with a second harmonic;
+    * slow postural drift, band-limited below 0.02 Hz;
+    * a small cardiac component at ``cardiac_hz``;
+    * optionally one sudden event (startle or swallow) of ``event_mm`` at ``event_at_s``: a
+      raised-cosine rise over ``event_rise_s``, then an exponential return over
+      ``event_return_s``.
+    """
+
+    parameters: tuple[tuple[str, float], ...] = ()
+
+    @classmethod
+    def generate(cls, name: str = "custom", **parameters: float) -> PhysiologicalMotion:
+        """Draw the motion; unknown parameter names are a :class:`UserError`."""
+        unknown = sorted(set(parameters) - set(PHYSIOLOGICAL_DEFAULTS))
+        if unknown:
+            raise UserError(
+                f"--head-motion physio: unknown parameter {unknown[0]!r} (allowed: "
+                f"{', '.join(PHYSIOLOGICAL_DEFAULTS)})"
+            )
+        v = {**PHYSIOLOGICAL_DEFAULTS, **parameters}
+        rng = np.random.default_rng(int(v["seed"]))
+        rate = GENERATED_RATE_HZ
+        n = round(v["duration_s"] * rate) + 1
+        t = np.arange(n) / rate
+        wander = _band_limited(rng, n, rate, 0.05, v["variability"])
+        depth = _band_limited(rng, n, rate, 0.05, v["variability"])
+        phase = 2.0 * math.pi * v["breath_hz"] * np.cumsum(1.0 + wander) / rate
+        breathing = (
+            v["breath_mm"]
+            * (1.0 + depth)
+            * (np.sin(phase) + v["harmonic"] * np.sin(2.0 * phase + 0.5))
+            / (1.0 + v["harmonic"])
+        )
+        drift = _band_limited(rng, n, rate, 0.02, v["drift_mm"])
+        cardiac = v["cardiac_mm"] * np.sin(
+            2.0 * math.pi * v["cardiac_hz"] * t + rng.uniform(0, 2 * math.pi)
+        )
+        event = np.zeros(n)
+        if v["event_mm"] != 0.0:
+            since = t - v["event_at_s"]
+            rise = np.clip(since / v["event_rise_s"], 0.0, 1.0)
+            event = v["event_mm"] * 0.5 * (1.0 - np.cos(math.pi * rise))
+            back = since > v["event_rise_s"]
+            event[back] *= np.exp(-(since[back] - v["event_rise_s"]) / v["event_return_s"])
+        d = breathing + drift + cardiac + event
+        d -= d[0]  # start from the membrane at rest at the touch point
+        return cls(t, d, f"physio:{name}", tuple(sorted(v.items())))
+
+    @property
+    def label(self) -> str:  # type: ignore[override]
+        return f"physiological motion ({self.source})"
+
+
+def _number(spec: str, name: str, text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise UserError(f"--head-motion {spec!r}: {name} = {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise UserError(f"--head-motion {spec!r}: {name} = {text} must be finite")
+    return value
+
+
+def _positive(spec: str, name: str, text: str) -> float:
+    value = _number(spec, name, text)
+    if value <= 0.0:
+        raise UserError(f"--head-motion {spec!r}: {name} = {text} must be positive")
+    return value
+
+
+HEAD_MOTION_HELP = (
+    "sine:FREQ_HZ:AMP_MM, multisine:F1:A1,F2:A2,..., noise:BANDWIDTH_HZ:RMS_MM[:SEED], "
+    "physio:PRESET[,KEY=VALUE...] (presets: " + ", ".join(PHYSIOLOGICAL_PRESETS) + "), "
+    "or a CSV file (time_s,displacement_mm)"
+)
+
+
 def parse_head_motion(spec: str) -> HeadMotion:
-    """Parse ``sine:FREQ_HZ:AMP_MM`` or the path of a CSV record.
+    """Parse a head-motion spec (:data:`HEAD_MOTION_HELP`).
 
     Raises
     ------
     UserError
-        When the spec is neither a valid sine nor a readable, valid CSV file.
+        Naming the spec and the part that is wrong, or for an unreadable or invalid CSV file.
     """
     if spec.startswith("sine:"):
         parts = spec.split(":")
         if len(parts) != 3:
             raise UserError(f"--head-motion {spec!r}: expected sine:FREQ_HZ:AMP_MM")
-        values: list[float] = []
-        for name, text in zip(("FREQ_HZ", "AMP_MM"), parts[1:], strict=True):
-            try:
-                value = float(text)
-            except ValueError:
+        return sine(_positive(spec, "FREQ_HZ", parts[1]), _positive(spec, "AMP_MM", parts[2]))
+    if spec.startswith("multisine:"):
+        tones = spec[len("multisine:") :].split(",")
+        frequencies, amplitudes = [], []
+        for tone in tones:
+            pair = tone.split(":")
+            if len(pair) != 2:
                 raise UserError(
-                    f"--head-motion {spec!r}: {name} = {text!r} is not a number"
-                ) from None
-            if not math.isfinite(value) or value <= 0.0:
-                raise UserError(f"--head-motion {spec!r}: {name} = {text} must be positive")
-            values.append(value)
-        return sine(values[0], values[1])
+                    f"--head-motion {spec!r}: expected multisine:F1:A1,F2:A2,... (got {tone!r})"
+                )
+            frequencies.append(_positive(spec, "FREQ_HZ", pair[0]))
+            amplitudes.append(_positive(spec, "AMP_MM", pair[1]))
+        if len(tones) > MAX_SINES:
+            raise UserError(f"--head-motion {spec!r}: at most {MAX_SINES} tones")
+        return schroeder_multisine(tuple(frequencies), tuple(amplitudes))
+    if spec.startswith("noise:"):
+        parts = spec.split(":")
+        if len(parts) not in (3, 4):
+            raise UserError(f"--head-motion {spec!r}: expected noise:BANDWIDTH_HZ:RMS_MM[:SEED]")
+        seed = parts[3] if len(parts) == 4 else "1"
+        if not seed.isdigit():
+            raise UserError(f"--head-motion {spec!r}: SEED = {seed!r} must be a whole number")
+        return BandLimitedNoise.generate(
+            _positive(spec, "BANDWIDTH_HZ", parts[1]),
+            _positive(spec, "RMS_MM", parts[2]),
+            int(seed),
+        )
+    if spec.startswith("physio:"):
+        items = spec[len("physio:") :].split(",")
+        name = items[0]
+        if name not in PHYSIOLOGICAL_PRESETS:
+            raise UserError(
+                f"--head-motion {spec!r}: unknown preset {name!r} (allowed: "
+                f"{', '.join(PHYSIOLOGICAL_PRESETS)})"
+            )
+        parameters = dict(PHYSIOLOGICAL_PRESETS[name])
+        for item in items[1:]:
+            key, _, text = item.partition("=")
+            if not text:
+                raise UserError(f"--head-motion {spec!r}: expected KEY=VALUE, got {item!r}")
+            parameters[key] = _number(spec, key, text)
+        for key in ("breath_hz", "duration_s", "event_rise_s", "event_return_s", "cardiac_hz"):
+            if key in parameters and parameters[key] <= 0.0:
+                raise UserError(f"--head-motion {spec!r}: {key} must be positive")
+        return PhysiologicalMotion.generate(spec[len("physio:") :], **parameters)
     return read_head_motion_csv(spec)
 
 

@@ -144,7 +144,7 @@ class ControllerArrays:
                 "--mode none: the procedure needs a compensation mode (force or force+dob)"
             )
         check_procedure_config(config)
-        controller = Cascade.from_config(config)
+        controller = Cascade.from_config(config, mode)
         supervisor = Supervisor.from_config(config)
         procedure = Procedure(config, int(mode), auto_start, hold_force)
         glue = np.zeros(N_GLUE)

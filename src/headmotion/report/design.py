@@ -105,10 +105,11 @@ def outer_loop_figure(models: LoopModels, grid: Any, summary: dict[str, Any]) ->
     figure, axes = new_figure(2, 1, (8.0, 7.0), sharex=True)
     jw = 2j * math.pi * grid
     curves = {
-        f"{mode.label}: {MODE_STYLE[mode.label][0]}": np.asarray(
+        f"{mode.label}: {MODE_STYLE.get(mode.label, (mode.label, None))[0]}": np.asarray(
             models.position_reference_loop(mode)(jw)
         )
-        for mode in (Mode.FORCE, Mode.FORCE_DOB)
+        for mode in Mode
+        if mode != Mode.NONE
     }
     _bode(axes, grid, curves)
     axes[0].axhline(0.0, color="k", lw=0.5)
@@ -127,9 +128,9 @@ def disturbance_figure(summary: dict[str, Any], cases_hz: list[float]) -> Figure
     ax = axes[0]
     rows = summary["disturbance_to_force"]
     grid = np.array([row["frequency_hz"] for row in rows])
-    for mode in ("none", "force", "force+dob"):
-        label, color = MODE_STYLE[mode]
-        ax.loglog(grid, [row[mode] for row in rows], color=color, label=label)
+    for mode in [key for key in rows[0] if key != "frequency_hz"]:
+        label, color = MODE_STYLE.get(mode, (mode, None))
+        ax.loglog(grid, [row[mode] for row in rows], color=color, label=label, lw=1.0)
     for f in cases_hz:
         ax.axvline(f, color="k", ls=":", lw=0.8)
     ax.set(xlabel="frequency (Hz)", ylabel="|F/D| (N/mm)", title="Head motion to contact force")

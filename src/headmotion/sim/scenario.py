@@ -108,7 +108,7 @@ def build_scenario(
     """Arrays for one scenario, in equilibrium contact at the desired force."""
     membrane = MembraneModel.from_config(config)
     stage_model = StageModel.from_config(config)
-    controller = Cascade.from_config(config)
+    controller = Cascade.from_config(config, mode)
     force_sensor = SensorModel.force_sensor(config)
     encoder = SensorModel.encoder(config)
 
