@@ -43,7 +43,14 @@ def test_design_json_and_files(tmp_path: Path, small_config: Path, capsys) -> No
     assert set(result["q_filter"]) == {"fn_hz", "q", "cutoff_hz"}
     for key in ("remark1", "remark2"):
         assert set(result[key]) == {"pass", "ratio"} and result[key]["pass"] is True
-    assert set(result["outer_loop"]) == {"force", "force+dob"}
+    assert set(result["outer_loop"]) == {
+        "force",
+        "force+dob",
+        "force+dob3",
+        "force+dob3+lead",
+        "force+kf",
+        "force+dob3+lead+afc",
+    }
     assert set(result["outer_loop"]["force+dob"]) >= {
         "crossover_hz",
         "phase_margin_deg",

@@ -71,6 +71,7 @@ class ChaosProxy:
     """Forwards runtime <-> device, and spoils the device's samples on a schedule by seq."""
 
     DELAY_S = 0.003
+    CHAOS_END = 3_000  # sequence numbers: the test runs 4 s at 1 kHz
 
     def __init__(self, device_port: int, tag_size: int = 0) -> None:
         self.runtime_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -121,7 +122,9 @@ class ChaosProxy:
                 self.held = None
                 self.made["late"] += 1
                 continue
-            if seq < 200:  # leave the pairing and synchronisation alone
+            if seq < 200 or seq >= self.CHAOS_END:
+                # leave the pairing and synchronisation alone, and the run's last second:
+                # a packet mangled there may reach a runtime that has stopped reading
                 self._to_runtime(data)
             elif seq % 97 == 5:
                 spoiled = bytearray(data)
