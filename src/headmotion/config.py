@@ -424,7 +424,12 @@ class CompensatorConfig(Section):
         2, "-", "assumption A21", "harmonics of the estimated frequency it cancels", ge=1, le=4
     )
     afc_min_hz: float = param(
-        0.05, "Hz", "assumption A21", "lowest head-motion frequency it follows", gt=0.0
+        0.1,
+        "Hz",
+        "assumption A21",
+        "lowest head-motion frequency it follows (slower breathing than 6 per minute is "
+        "left to the estimator and the lead)",
+        gt=0.0,
     )
     afc_max_hz: float = param(
         1.0, "Hz", "assumption A21", "highest head-motion frequency it follows", gt=0.0

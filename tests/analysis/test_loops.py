@@ -9,6 +9,7 @@ import pytest
 from headmotion.analysis.loops import LoopModels
 from headmotion.config import with_overrides
 from headmotion.control.cascade import Mode
+from tests.reference import compensated_loop
 
 FREQUENCIES = [0.05, 0.1, 0.2, 1.0, 3.0]
 
@@ -65,3 +66,40 @@ def test_inner_loop_margins_of_the_design_notes(ideal_config) -> None:
     _, phase_margin, _, _, crossover, _ = ct.stability_margins(models.inner_open_loop)
     assert crossover / (2 * np.pi) == pytest.approx(26.2, abs=0.1)
     assert phase_margin == pytest.approx(92.6, abs=0.5)
+
+
+@pytest.mark.parametrize("stiffness_ratio", [0.5, 1.0, 2.0])
+@pytest.mark.parametrize(
+    "mode", [Mode.FORCE_DOB, Mode.FORCE_DOB3, Mode.FORCE_DOB3_LEAD, Mode.FORCE_KALMAN]
+)
+def test_compensating_modes_match_the_independent_loops(
+    paper_config, mode: Mode, stiffness_ratio: float
+) -> None:
+    config = with_overrides(paper_config, {"membrane": {"stiffness_ratio": stiffness_ratio}})
+    models = LoopModels.from_config(config)
+    reference = compensated_loop(config, mode.label)
+    response = np.array([reference(s) for s in 2j * np.pi * np.array(FREQUENCIES)])
+    np.testing.assert_allclose(
+        models.disturbance_to_force(mode, FREQUENCIES), response[:, 0, 0], rtol=1e-5
+    )
+    np.testing.assert_allclose(
+        models.estimation_error(FREQUENCIES, mode), response[:, 1, 0], rtol=1e-5
+    )
+    # and the state-space closed loop is as stable as the reference (force+kf is not at 0.5)
+    ours, theirs = ct.poles(models.closed_loop(mode)), ct.poles(reference)
+    assert (max(ours.real) < 0) == (max(theirs.real) < 0)
+    assert (max(theirs.real) < 0) == (mode != Mode.FORCE_KALMAN or stiffness_ratio > 0.5)
+
+
+def test_learning_mode_is_the_lead_mode_plus_the_frozen_canceller(paper_config) -> None:
+    """With the frequency frozen, force+dob3+lead+afc is force+dob3+lead with C_f + g s/(s^2 +
+    w^2) per harmonic: its force error vanishes at the frozen frequency and its harmonics."""
+    models = LoopModels.from_config(paper_config)
+    nominal = paper_config.compensators.afc_nominal_hz
+    harmonics = paper_config.compensators.afc_harmonics
+    at = [nominal * h for h in range(1, harmonics + 1)]
+    gain = np.abs(models.disturbance_to_force(Mode.FORCE_LEARNING, at))
+    lead = np.abs(models.disturbance_to_force(Mode.FORCE_DOB3_LEAD, at))
+    assert np.all(gain < 1e-6 * lead)
+    off = [nominal * 1.5, 0.05, 1.0]
+    assert np.all(np.isfinite(models.disturbance_to_force(Mode.FORCE_LEARNING, off)))

@@ -29,7 +29,7 @@ def compensation_mode(text: str, allow_none: bool = False) -> Mode:
     """``--mode``: a mode that holds a contact force (or any mode, with ``allow_none``)."""
     allowed = tuple(m.label for m in Mode) if allow_none else PROCEDURE_MODES
     if text not in allowed:
-        need = "" if allow_none else "the procedure needs a compensation mode "
+        need = "unknown mode " if allow_none else "the procedure needs a compensation mode "
         raise UserError(f"--mode {text!r}: {need}(allowed: {', '.join(allowed)})")
     return Mode.parse(text)
 

@@ -15,7 +15,8 @@ With ``w_hat`` frozen and no leakage, the canceller is a linear filter from ``e`
 sine at ``h w``, so the loop's force error at ``h w`` goes to zero. In discrete time, with the
 amplitudes updated before they are used, each harmonic is exactly the filter
 ``g Ts (1 - cos(h w Ts) z^-1) / (1 - 2 cos(h w Ts) z^-1 + z^-2)``
-(:func:`equivalent_filter`), which the tests check against ``scipy.signal.lfilter``.
+(:meth:`AdaptiveCanceller.equivalent_sections`), which the tests check against
+``scipy.signal.lfilter``.
 """
 
 from __future__ import annotations
@@ -141,18 +142,22 @@ class AdaptiveCanceller:
         s[STATE.mean] = estimate
         return s
 
-    def equivalent_filter(self, frequency_hz: float) -> tuple[NDArray[np.float64], ...]:
-        """(b, a) of the discrete filter e -> u with the frequency frozen, no leakage and no
-        limit: the sum over the harmonics of ``g Ts (1 - c z^-1)/(1 - 2 c z^-1 + z^-2)``."""
-        b_total = np.zeros(1)
-        a_total = np.ones(1)
+    def equivalent_sections(
+        self, frequency_hz: float
+    ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+        """The discrete filter e -> u with the frequency frozen, no leakage and no limit, as
+        one ``scipy.signal.lfilter`` section (b, a) per harmonic, to be summed:
+        ``g Ts (1 - c z^-1)/(1 - 2 c z^-1 + z^-2)`` with ``c = cos(h w Ts)``.
+
+        Sections, not one product: their poles all sit on the unit circle close to z = 1, and
+        the product's direct form is too ill-conditioned to evaluate."""
+        sections = []
         for h in range(1, self.harmonics + 1):
             c = math.cos(h * 2.0 * math.pi * frequency_hz * self.ts)
-            b = self.gain * self.ts * np.array([1.0, -c])
-            a = np.array([1.0, -2.0 * c, 1.0])
-            b_total = np.polyadd(np.polymul(b_total, a), np.polymul(b, a_total))
-            a_total = np.polymul(a_total, a)
-        return b_total, a_total
+            sections.append(
+                (self.gain * self.ts * np.array([1.0, -c]), np.array([1.0, -2.0 * c, 1.0]))
+            )
+        return sections
 
     def transfer_function(self, frequency_hz: float) -> ct.TransferFunction:
         """The continuous equivalent ``sum_h g s / (s^2 + (h w)^2)`` (for the loop analysis)."""
