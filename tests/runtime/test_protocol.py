@@ -157,3 +157,32 @@ def test_round_trip_and_every_corruption_is_caught(
     corrupt = bytearray(packet)
     corrupt[bit // 8] ^= 1 << (bit % 8)
     assert decoded(bytes(corrupt))[0] != wire.OK
+
+
+def test_the_worked_example_of_the_protocol_page_is_the_codec(capsys) -> None:
+    """docs/protocol.md's standard-library snippet builds what the codec builds, parses what it
+    sends, and prints the bytes the page shows."""
+    from pathlib import Path
+
+    page = (Path(__file__).parents[2] / "docs" / "protocol.md").read_text()
+    snippet = page.split("## Worked example")[1].split("```python\n")[1].split("```")[0]
+    namespace: dict = {}
+    exec(compile(snippet, "docs/protocol.md", "exec"), namespace)
+    printed = capsys.readouterr().out.split()
+    shown = page.split("prints the 44 bytes of the command:")[1].split("```")[1].split()
+    assert printed == shown
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        seq, time_ns = int(rng.integers(0, 2**32)), int(rng.integers(0, 2**62))
+        stage_v, cutter = float(rng.uniform(-10, 10)), float(rng.uniform(-3, 3))
+        enable = bool(rng.integers(0, 2))
+        ours = encoded(wire.COMMAND, seq, time_ns, stage_v, cutter, 0.0, int(enable))
+        assert namespace["build_command"](seq, time_ns, stage_v, cutter, enable) == ours
+        sample = encoded(wire.SAMPLE, seq, time_ns, stage_v, cutter / 10, cutter, 7)
+        fields = namespace["parse_sample"](sample)
+        assert (fields["seq"], fields["position_mm"], fields["flags"]) == (seq, stage_v, 7)
+    answer = bytes.fromhex(page.split("sends these 52 bytes")[1].split("```")[1].replace(" ", ""))
+    fields = namespace["parse_sample"](answer)
+    assert (fields["position_mm"], fields["force_n"], fields["flags"]) == (-1.5, 0.0123, 7)
+    with pytest.raises(ValueError, match="bad checksum"):
+        namespace["parse_sample"](answer[:-1] + bytes([answer[-1] ^ 1]))
