@@ -889,21 +889,21 @@ class RuntimeConfig(Section):
     telemetry_rate_hz: float = param(
         50.0,
         "Hz",
-        "issue 11",
+        "assumption A23",
         "rate of the telemetry headmotion run publishes: the control rate over a whole number",
         gt=0.0,
     )
     telemetry_high_water: int = param(
         50,
         "messages",
-        "issue 11",
+        "assumption A23",
         "telemetry messages queued per subscriber; past that a slow subscriber loses them",
         ge=1,
     )
     command_max_bytes: int = param(
         256,
         "bytes",
-        "issue 11",
+        "assumption A23",
         "longest request the command channel reads; a longer one is rejected",
         ge=64,
     )

@@ -289,3 +289,36 @@ def test_rejections_beyond_the_first_few_are_only_counted(context) -> None:
     server.handle([b'{"request": "HOLD"}'])
     server.close()
     assert server.rejected == 100 and len(events) == 21 and events[-1][2] == "HOLD"
+
+
+def test_an_alarm_of_one_sample_survives_decimation(context) -> None:
+    publisher = TelemetryPublisher(context, ANY_PORT, 5, 5)
+    quiet = row(0)
+    quiet[ROW.alarms] = 0.0
+    loud = quiet.copy()
+    loud[ROW.alarms] = sup.ALARM.operator
+    for sample in (quiet, quiet, loud, quiet, quiet, quiet, quiet, quiet, quiet, quiet, quiet):
+        publisher.on_sample(sample)
+    publisher.close()
+    assert publisher.head == 3
+    assert [int(a) for a in publisher.ring[:3, ROW.alarms]] == [0, sup.ALARM.operator, 0]
+    assert loud[ROW.alarms] == sup.ALARM.operator and quiet[ROW.alarms] == 0.0  # rows untouched
+
+
+def test_a_command_is_stamped_before_the_loop_can_take_it(context) -> None:
+    now = [2.0]
+
+    class AdvancingLoop(RequestSource):
+        """A loop that runs on while the command thread waits: time moves at submit."""
+
+        def submit(self, request: int) -> bool:
+            now[0] += 0.08
+            return super().submit(request)
+
+    events: list[tuple[Any, ...]] = []
+    server = CommandServer(
+        context, ANY_PORT, AdvancingLoop(), 256, lambda *e: events.append(e), clock=lambda: now[0]
+    )
+    assert server.handle([b'{"request": "RETRACT"}']) == {"ok": True, "request": "RETRACT"}
+    server.close()
+    assert events[0][:3] == (2.0, "command", "RETRACT")  # not 2.08: stamped on arrival

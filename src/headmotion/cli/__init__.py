@@ -8,6 +8,7 @@ from headmotion.cli import identify as _identify  # noqa: F401
 from headmotion.cli import procedure as _procedure  # noqa: F401
 from headmotion.cli import compare as _compare  # noqa: F401
 from headmotion.cli import runtime as _runtime  # noqa: F401
+from headmotion.cli import dashboard as _dashboard  # noqa: F401
 from headmotion.cli import sweep as _sweep  # noqa: F401
 
 # isort: on

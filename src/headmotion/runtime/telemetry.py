@@ -2,12 +2,13 @@
 
 Telemetry (PUB, default ``tcp://127.0.0.1:9871``)
     The loop hands every log row to :meth:`TelemetryPublisher.on_sample`. On all but one sample
-    in ``decimation`` that is one decrement and a return; on the others the row is copied into a
-    preallocated ring, as the log does. It never touches a socket, takes no lock and never
-    waits. A thread of its own reads the ring and publishes each row with ``NOBLOCK`` on a PUB
-    socket whose send queue holds ``runtime.telemetry_high_water`` messages per subscriber: a
-    slow or stalled subscriber loses messages, the loop never notices. Rows the thread did not
-    get to before the ring came round again are counted (``overwritten``), not sent late.
+    in ``decimation`` that is a test of the alarm bits, one decrement and a return; on the
+    others the row is copied into a preallocated ring, as the log does. It never touches a
+    socket, takes no lock and never waits. A thread of its own reads the ring and publishes
+    each row with ``NOBLOCK`` on a PUB socket whose send queue holds
+    ``runtime.telemetry_high_water`` messages per subscriber: a slow or stalled subscriber
+    loses messages, the loop never notices. Rows the thread did not get to before the ring came
+    round again are counted (``overwritten``), not sent late.
 
     Messages are two frames, a topic and a UTF-8 JSON object (NaN is sent as ``null``):
 
@@ -15,7 +16,9 @@ Telemetry (PUB, default ``tcp://127.0.0.1:9871``)
         ``{"v": 1, <every field of headmotion.runtime.logs.ROW_FIELDS>: number | null,
         "procedure": state name, "supervisor": ARMED | HOLD | RETRACT | DISABLE,
         "alarm_names": [names of the alarms set in "alarms"]}``, at ``runtime.telemetry_rate_hz``
-        (the control rate divided by a whole number).
+        (the control rate divided by a whole number). Every field is that of the sample sent,
+        except ``alarms``: the alarms raised on any sample since the previous message, so that
+        an alarm of one sample (an operator request, an overrun) is never lost to decimation.
     ``status``
         ``{"v": 1, "rate_hz", "decimation", "published", "overwritten", "send_errors",
         "commands": the command channel's endpoint or null, "fields": ROW_FIELDS}``, once a
@@ -220,6 +223,7 @@ class TelemetryPublisher:
         self.commands = commands
         self.rate_hz: float | None = None  # set by the owner, who knows the control rate
         self._countdown = 1  # the first row goes out
+        self._alarms = 0  # the alarms raised since the last row that went out
         self._status_interval_s = status_interval_s
         self._socket = context.socket(zmq.PUB)
         self._socket.setsockopt(zmq.SNDHWM, high_water)
@@ -236,11 +240,17 @@ class TelemetryPublisher:
 
     def on_sample(self, row: np.ndarray) -> None:
         """Take one log row (the loop's call: no socket, no lock, no wait)."""
+        alarms = row[ROW.alarms]
+        if alarms:  # one-sample alarms (an operator request, an overrun) must not be lost
+            self._alarms |= int(alarms)
         self._countdown -= 1
         if self._countdown:
             return
         self._countdown = self.decimation
-        self.ring[self.head % RING_ROWS] = row
+        slot = self.ring[self.head % RING_ROWS]
+        slot[:] = row
+        slot[ROW.alarms] = self._alarms
+        self._alarms = 0
         self.head += 1
 
     # -- the publishing thread ----------------------------------------------------------------
@@ -356,7 +366,8 @@ class CommandServer:
         (state: its name) and the first :data:`REJECTIONS_LOGGED` rejected ones (state
         ``rejected``, the reason in ``detail``): the run log's ``event``.
     clock
-        The ``t_s`` of those events (default 0).
+        The ``t_s`` of those events, read when the request arrives, before it is forwarded
+        (default 0).
     """
 
     def __init__(
@@ -393,21 +404,24 @@ class CommandServer:
 
     def handle(self, frames: list[bytes]) -> dict[str, Any]:
         """Check, forward and answer one message."""
+        # the time is read before the loop can take the request: the event's t_s is never
+        # after the sample that acts on it, however long this thread waits for the GIL
+        arrived = self.clock()
         code, name, error = parse_command(frames, self.max_bytes)
         if code and not self.requests.submit(code):
             code, error = 0, f"{name}: not taken by the loop"
         if code:
             self.accepted += 1
-            self._note(name, json.dumps({"request": name}))
+            self._note(arrived, name, json.dumps({"request": name}))
             return {"ok": True, "request": name}
         self.rejected += 1
         if self.rejected <= REJECTIONS_LOGGED:
-            self._note("rejected", json.dumps({"error": error}))
+            self._note(arrived, "rejected", json.dumps({"error": error}))
         return {"ok": False, "error": error}
 
-    def _note(self, state: str, detail: str) -> None:
+    def _note(self, t_s: float, state: str, detail: str) -> None:
         if self.on_command is not None:
-            self.on_command(self.clock(), "command", state, "", detail)
+            self.on_command(t_s, "command", state, "", detail)
 
     def _run(self) -> None:
         poller = zmq.Poller()
