@@ -406,11 +406,11 @@ class CompensatorConfig(Section):
         gt=0.0,
     )
     indentation_floor_mm: float = param(
-        0.0,
+        0.005,
         "mm",
         "assumption A21",
-        "our modes keep the force controller's output (x_ref less the feed-forward) at least "
-        "this high: no withdrawal past the estimated membrane (0: off; see docs/compensators.md)",
+        "our modes keep x_ref at least this far past the estimated membrane (the whole "
+        "feed-forward), except for engage_s after a lost contact came back (0: off)",
         ge=0.0,
     )
     afc_gain_mm_per_n_s: float = param(

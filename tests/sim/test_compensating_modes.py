@@ -24,6 +24,11 @@ CASES = [(0.1, 1.0), (0.2, 1.0), (1.0, 0.2)]
 
 @pytest.mark.parametrize("mode", LINEAR_MODES, ids=lambda m: m.label)
 def test_sine_rms_is_the_frequency_response(ideal_config: Config, mode: Mode) -> None:
+    # the indentation floor is a one-sided limit (it binds at 1 Hz, where the force dips
+    # below k x floor); the linear prediction is of the loop without it
+    from headmotion.config import with_overrides
+
+    ideal_config = with_overrides(ideal_config, {"compensators": {"indentation_floor_mm": 0.0}})
     loop = compensated_loop(ideal_config, mode.label)
     for frequency_hz, amplitude in CASES:
         gains = np.abs(loop(2j * np.pi * frequency_hz)).ravel()

@@ -136,6 +136,7 @@ class CascadeState(NamedTuple):
     contact_lost: int = 1  # 1 while the measured force is below the contact threshold
     blend: int = 1  # 0..1, the share of the feed-forward's change since the touch applied
     engaged_feedforward: int = 1  # the feed-forward at the touch, mm
+    since_regain: int = 1  # 0..1, how far the estimate has settled since contact came back
     force: int = pid.N_STATE
     dob: int = dob.N_STATE
     feedforward: int = MAX_ORDER
@@ -269,6 +270,7 @@ class Cascade:
         state[STATE.feedforward_output] = estimate
         state[STATE.held_estimate] = estimate
         state[STATE.blend] = 1.0
+        state[STATE.since_regain] = 1.0
         state[STATE.position_reference] = position
         state[STATE.hold_position] = position
         state[STATE.force_setpoint] = self.desired_force
@@ -348,6 +350,9 @@ def cascade_step(
         # bumpless: the force integral takes the step between the held and the live estimate
         at = STATE.force + pid.INTEGRAL
         state[at] -= (feedforward - previous_feedforward) / p[PARAMS.force + pid.KI]
+        state[STATE.since_regain] = 0.0
+    elif state[STATE.since_regain] < 1.0:
+        state[STATE.since_regain] = min(1.0, state[STATE.since_regain] + p[PARAMS.blend_step])
     # the canceller learns only from a force error it can act on: compensating, in contact
     learning_error = error if mode >= 2 and not lost else math.nan
     learned = learning.afc_step(p, state, estimate, learning_error, PARAMS.learning, STATE.learning)
@@ -365,15 +370,19 @@ def cascade_step(
         integral = state[STATE.force + pid.INTEGRAL]
         reference = pid.pid_step(p, state, error, offset, PARAMS.force, STATE.force)
         floor = p[PARAMS.indentation_floor]
-        if mode >= 2 and floor > 0.0 and not lost:
-            # never withdraw past the estimated membrane: the force falls as fast as the
-            # viscoelastic membrane relaxes, not by a separation
+        if mode >= 2 and floor > 0.0 and not lost and state[STATE.since_regain] >= 1.0:
+            # never withdraw past the estimated membrane (the whole feed-forward, not its
+            # faded-in share): the force falls as fast as the viscoelastic membrane relaxes,
+            # not by a separation. Not for engage_s after a lost contact came back: the
+            # estimate then still lags a membrane that is moving, and a floor on it would
+            # press the stage into the membrane.
+            membrane = state[STATE.reference_offset] + feedforward + learned
             reference, kept = pid.limit_with_antiwindup(
                 reference,
                 p[PARAMS.force + pid.KI],
                 integral,
                 state[STATE.force + pid.INTEGRAL],
-                offset + floor,
+                membrane + floor,
                 math.inf,
             )
             state[STATE.force + pid.INTEGRAL] = kept
@@ -423,6 +432,7 @@ def engage_force_control(
         # and fade the feed-forward in: the touch's transient is the force loop's alone
         state[STATE.engaged_feedforward] = estimate
         state[STATE.blend] = 0.0
+        state[STATE.since_regain] = 1.0  # a touch is not a regain: the estimate is settled
     feedforward = state[STATE.reference_offset]
     if mode >= 2:
         feedforward += state[STATE.feedforward_output] + state[STATE.learned_output]
