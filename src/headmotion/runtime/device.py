@@ -176,7 +176,10 @@ class UdpDevice(Device):
         self._tx, self._tx_words = wire.packet_buffer()
         self._fields = np.zeros(wire.N_FIELDS)
         self._expected = -1  # the seq of the sample that answers the last command
-        self._unanswered = np.full(64, -1, dtype=np.int64)  # recent commands not answered
+        # recent commands not answered: an answer that comes within this window counts late,
+        # not a duplicate. 4096 periods is 4 s at 1 kHz, beyond runtime.silence_timeout_s,
+        # after which the device has gone anyway (a host stall of 100 ms is 100 of them)
+        self._unanswered = np.full(4096, -1, dtype=np.int64)
         self._start_ns = time.monotonic_ns()
         self._paired = False  # after pairing, socket errors are counted, not raised
 
