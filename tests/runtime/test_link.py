@@ -262,3 +262,49 @@ def device_sim_for_fuzz(tmp_path_factory) -> Any:
     assert summary["periods"] == 0
     assert summary["packets"]["received"] > 0
     assert np.isfinite(summary["position_mm"])
+
+
+def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
+    """A device side that stalls for 150 periods and then answers every command it got: the
+    answers are late (they came), not lost, and none is counted twice."""
+    device = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    device.bind(("127.0.0.1", 0))
+    device.settimeout(2.0)
+    link = UdpDevice(("127.0.0.1", device.getsockname()[1]), 0.001, answer_timeout_s=2.0)
+    buf, words = wire.packet_buffer()
+    held: list[tuple[int, Any]] = []
+
+    def serve() -> None:
+        data, peer = device.recvfrom(256)  # the HELLO
+        n = wire.encode(buf, words, wire.HELLO, 0, 0, 1_000_000.0, 0.0, 0.0, 0)
+        device.sendto(buf[:n].tobytes(), peer)
+        for _ in range(200):
+            data, peer = device.recvfrom(256)
+            seq = int.from_bytes(data[4:8], "little")
+            n = wire.encode(buf, words, wire.SAMPLE, seq, seq * 1_000_000, 0.1, 0.04, 0.0, 3)
+            held.append((seq, buf[:n].tobytes()))
+            if len(held) > 150:  # the stall is over: everything it held, in order
+                for _, packet in held:
+                    device.sendto(packet, peer)
+                held.clear()
+        for _, packet in held:  # and the rest, at once
+            device.sendto(packet, peer)
+
+    server = threading.Thread(target=serve, daemon=True)
+    server.start()
+    link.open()
+    try:
+        for seq in range(1, 201):
+            link.write(seq, 0.0, 0.0, False)
+            link.read(time.monotonic_ns() + 1_000_000)
+        deadline = time.monotonic() + 2.0
+        while link.counts.lost and time.monotonic() < deadline:  # the last burst
+            link.read(time.monotonic_ns() + 1_000_000)
+    finally:
+        server.join(timeout=5.0)
+        link.close()
+        device.close()
+    assert link.counts.duplicate == 0
+    assert link.counts.lost == 0
+    assert link.counts.late >= 150  # the stall's, and those of the last burst
+    assert link.counts.late + link.counts.used == 200
