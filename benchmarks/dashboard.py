@@ -36,12 +36,12 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-CHROMIUM = Path(os.environ.get("HEADMOTION_CHROMIUM", "/usr/bin/chromium"))
+from headmotion.dashboard.browser import CHROMIUM, launch_chromium
+
 TARGET_S = 1.0
 START_TIMEOUT_S = 180.0  # the first start may compile the simulator
 UPDATE_TIMEOUT_MS = 30_000
@@ -130,19 +130,7 @@ def browser_changes(url: str, changes: list[tuple[str, str]]) -> list[dict[str, 
 
     measured: list[dict[str, Any]] = []
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(
-            executable_path=str(CHROMIUM),
-            headless=True,
-            args=[
-                "--no-sandbox",
-                "--disable-gpu",
-                # this machine's closed network refuses Chromium's own background connections
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--no-first-run",
-            ],
-        )
+        browser = launch_chromium(playwright)
         try:
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
             page.set_default_timeout(UPDATE_TIMEOUT_MS)

@@ -21,9 +21,10 @@ from typing import Any
 
 import pytest
 
+from headmotion.dashboard.browser import CHROMIUM, launch_chromium
+
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = Path(os.environ.get("HEADMOTION_TEST_ARTIFACTS", ROOT / "test-artifacts" / "dashboard"))
-CHROMIUM = Path(os.environ.get("HEADMOTION_CHROMIUM", "/usr/bin/chromium"))
 START_TIMEOUT_S = 180.0  # the first start may compile the simulator
 PAGE_TIMEOUT_MS = 30_000
 UPDATE_TIMEOUT_MS = 15_000  # a change's update; the benchmark, not a test, measures its speed
@@ -99,19 +100,7 @@ def browser() -> Iterator[Any]:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
-        chromium = playwright.chromium.launch(
-            executable_path=str(CHROMIUM),
-            headless=True,
-            args=[
-                "--no-sandbox",
-                "--disable-gpu",
-                # this machine's closed network refuses Chromium's own background connections
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--no-first-run",
-            ],
-        )
+        chromium = launch_chromium(playwright)
         try:
             yield chromium
         finally:
