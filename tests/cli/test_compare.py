@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 
-from headmotion.cli import main
 from headmotion.config import load_config
 from headmotion.control.cascade import Mode
 from headmotion.plant.head import sine
@@ -76,7 +75,3 @@ def test_out_must_be_a_folder(tmp_path: Path, capsys) -> None:
         ["compare", "--case", "sine:0.2:1", "--out", str(target)], capsys, "is a file"
     )
     assert target.read_text() == "x"
-
-
-def test_main_is_importable() -> None:
-    assert callable(main)
