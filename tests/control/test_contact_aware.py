@@ -4,13 +4,10 @@ indentation floor. The paper's modes do none of it."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from headmotion.config import Config, with_overrides
-from headmotion.control import pid
 from headmotion.control.cascade import (
     STATE,
     Cascade,
@@ -101,9 +98,11 @@ def test_the_floor_keeps_x_ref_past_the_estimated_membrane(paper_config: Config)
     for _ in range(500):
         cascade_step(p0, s0, TOUCH_MM, 0.3, mode)
     assert s0[STATE.position_reference] < membrane_estimate(s0) - 0.1
-    # and the anti-windup held the integral: one sample at the set point leaves the floor
-    integral = s[STATE.force + pid.INTEGRAL]
-    assert math.isfinite(integral)
+    # and the anti-windup held the integral there: as soon as the force is below the set
+    # point the reference moves off the floor toward the membrane (a wound-up integral would
+    # hold it down for as long as it took to unwind)
+    cascade_step(p, s, TOUCH_MM, 0.02, mode)
+    assert s[STATE.position_reference] > membrane_estimate(s) + floor + 1e-3
 
 
 def test_the_floor_waits_engage_s_after_a_regain(paper_config: Config) -> None:
