@@ -181,7 +181,7 @@ for argv in {commands!r}:
         if exc.code:
             sys.exit(f"headmotion {{' '.join(argv)}}: exit {{exc.code}}")
 """
-OUTPUTS_TIMEOUT_S = 240.0
+OUTPUTS_TIMEOUT_S = 900.0  # with a cold numba cache they compile every kernel, on shared cores
 
 
 class CommandOutputs:

@@ -48,6 +48,20 @@ def test_no_fault_succeeds_in_both_compensated_modes(config, motion, mode) -> No
     assert result.max_true_force_n < config.supervisor.force_trip_n
 
 
+def test_engaged_rms_force_error_is_that_of_the_record(baseline) -> None:
+    """The kernel's RMS true-force error over (c)-(d), against the recorded samples."""
+    from headmotion.procedure import steps
+
+    state = baseline.column("procedure_state").astype(int)
+    engaged = np.array([steps.engaged_step(int(x)) for x in state])
+    engaged &= baseline.column("supervisor_state") == 0  # ARMED
+    error = baseline.column("force_true_n") - baseline.column("force_reference_n")
+    assert engaged.sum() > 100
+    expected = math.sqrt(float(np.mean(error[engaged] ** 2)))
+    assert baseline.engaged_rms_force_error_n == pytest.approx(expected, rel=1e-9)
+    assert baseline.summary()["engaged"]["rms_true_force_error_n"] == pytest.approx(expected)
+
+
 def test_the_steps_run_in_order(baseline) -> None:
     states = []
     for event in baseline.events:

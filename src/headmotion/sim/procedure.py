@@ -85,6 +85,7 @@ class Summary(NamedTuple):
     engaged_max_force: int = 1
     engaged_min_force: int = 1
     engaged_max_relative: int = 1
+    engaged_force_error_sq: int = 1  # sum of (F_true - F_ref)^2 over (c)-(d), N^2
     engaged_contact_lost: int = 1
     non_finite_commands: int = 1
     out_of_range_commands: int = 1
@@ -190,6 +191,7 @@ def run_procedure(
     engaged_max = 0.0
     engaged_min = math.inf
     engaged_relative = 0.0
+    engaged_error_sq = 0.0
     engaged_indentation = 0.0
     engaged_lost = 0
     first_engaged = -1
@@ -316,6 +318,7 @@ def run_procedure(
             engaged_relative = max(engaged_relative, abs(relative))
             engaged_max = max(engaged_max, true_force)
             engaged_min = min(engaged_min, true_force)
+            engaged_error_sq += (true_force - ps[steps.STATE.setpoint]) ** 2
             if true_force <= 0.0:
                 engaged_lost += 1
 
@@ -372,6 +375,7 @@ def run_procedure(
     summary[SUMMARY.engaged_max_force] = engaged_max
     summary[SUMMARY.engaged_min_force] = engaged_min if engaged > 0 else 0.0
     summary[SUMMARY.engaged_max_relative] = engaged_relative
+    summary[SUMMARY.engaged_force_error_sq] = engaged_error_sq
     summary[SUMMARY.engaged_contact_lost] = engaged_lost
     summary[SUMMARY.non_finite_commands] = non_finite
     summary[SUMMARY.out_of_range_commands] = out_of_range
@@ -589,6 +593,7 @@ class ProcedureResult:
     engaged_max_force_n: float
     engaged_min_force_n: float
     engaged_max_relative_mm: float
+    engaged_rms_force_error_n: float
     non_finite_commands: int
     out_of_range_commands: int
     duration_s: float
@@ -624,6 +629,7 @@ class ProcedureResult:
                 "max_true_force_n": self.engaged_max_force_n,
                 "min_true_force_n": self.engaged_min_force_n,
                 "max_relative_motion_mm": self.engaged_max_relative_mm,
+                "rms_true_force_error_n": self.engaged_rms_force_error_n,
             },
             "non_finite_commands": self.non_finite_commands,
             "out_of_range_commands": self.out_of_range_commands,
@@ -721,6 +727,11 @@ def interpret(
         engaged_max_force_n=high,
         engaged_min_force_n=low,
         engaged_max_relative_mm=relative,
+        engaged_rms_force_error_n=(
+            math.sqrt(summary[SUMMARY.engaged_force_error_sq] / summary[SUMMARY.engaged_steps])
+            if engaged
+            else math.nan
+        ),
         non_finite_commands=int(summary[SUMMARY.non_finite_commands]),
         out_of_range_commands=int(summary[SUMMARY.out_of_range_commands]),
         duration_s=end_s,

@@ -35,6 +35,7 @@ PROCEDURE_METRICS: dict[str, str] = {
     "engaged_max_force_n": FLOAT,
     "engaged_min_force_n": FLOAT,
     "engaged_max_relative_mm": FLOAT,
+    "engaged_rms_force_error_n": FLOAT,
     "duration_s": FLOAT,
     "non_finite_commands": INT,
     "out_of_range_commands": INT,
