@@ -41,6 +41,10 @@ from headmotion.sim.rig import RigArrays, RigScratch, rig_period
 
 FIELD = wire.FIELD
 MAX_DATAGRAMS_PER_READ = 32
+LATE_WINDOW = 4096
+"""Commands remembered while unanswered: an answer within this many of its command counts late,
+not a duplicate. 4 s at 1 kHz, beyond ``runtime.silence_timeout_s`` after which the device has
+gone anyway (a host stall of 100 ms leaves 100 of them waiting)."""
 
 
 class DeviceError(UserError):
@@ -176,10 +180,7 @@ class UdpDevice(Device):
         self._tx, self._tx_words = wire.packet_buffer()
         self._fields = np.zeros(wire.N_FIELDS)
         self._expected = -1  # the seq of the sample that answers the last command
-        # recent commands not answered: an answer that comes within this window counts late,
-        # not a duplicate. 4096 periods is 4 s at 1 kHz, beyond runtime.silence_timeout_s,
-        # after which the device has gone anyway (a host stall of 100 ms is 100 of them)
-        self._unanswered = np.full(4096, -1, dtype=np.int64)
+        self._unanswered = np.full(LATE_WINDOW, -1, dtype=np.int64)  # commands not answered
         self._start_ns = time.monotonic_ns()
         self._paired = False  # after pairing, socket errors are counted, not raised
 
