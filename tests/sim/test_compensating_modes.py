@@ -12,7 +12,8 @@ import control as ct
 import numpy as np
 import pytest
 
-from headmotion.config import Config
+from headmotion.analysis.robustness import stiffness_robustness
+from headmotion.config import Config, with_overrides
 from headmotion.control.cascade import Mode
 from headmotion.plant.head import sine
 from headmotion.sim.scenario import simulate
@@ -26,8 +27,6 @@ CASES = [(0.1, 1.0), (0.2, 1.0), (1.0, 0.2)]
 def test_sine_rms_is_the_frequency_response(ideal_config: Config, mode: Mode) -> None:
     # the indentation floor is a one-sided limit (it binds at 1 Hz, where the force dips
     # below k x floor); the linear prediction is of the loop without it
-    from headmotion.config import with_overrides
-
     ideal_config = with_overrides(ideal_config, {"compensators": {"indentation_floor_mm": 0.0}})
     loop = compensated_loop(ideal_config, mode.label)
     for frequency_hz, amplitude in CASES:
@@ -68,9 +67,6 @@ def test_stiffness_robustness_of_design_is_seen_in_simulation(
     """``headmotion design`` finds every mode but force+kf stable for P_f = k P_fn, k in
     [0.5, 2]: the simulator (friction, noise, one-sided contact) agrees, and force+kf's
     instability at k = 0.5 shows as a growing force error that loses contact."""
-    from headmotion.analysis.robustness import stiffness_robustness
-    from headmotion.config import with_overrides
-
     config = with_overrides(paper_config, {"membrane": {"stiffness_ratio": stiffness_ratio}})
     modes = [*LINEAR_MODES, Mode.FORCE_LEARNING]
     linear = stiffness_robustness(paper_config, modes)
