@@ -50,6 +50,7 @@ from peers.python_control_loop import PythonControlLoop
 
 from headmotion.config import Config, load_config, with_overrides
 from headmotion.control.cascade import CascadeController, Mode
+from headmotion.layout import stack_batch
 from headmotion.plant.head import HeadMotion, parse_head_motion, sine
 from headmotion.sim import kernel
 from headmotion.sim import procedure as procedure_kernel
@@ -168,24 +169,11 @@ def control_steps(config: Config, duration_s: float) -> int:
 def kernel_trajectory(arrays: ScenarioArrays, n_steps: int) -> Trajectory:
     """The kernel's recorded position and measured force, one row per control step."""
     record = np.zeros((n_steps, kernel.N_RECORD))
-    kernel.run_scenario(
-        arrays.control_p,
-        arrays.control_s.copy(),
-        arrays.plant_p,
-        arrays.plant_s.copy(),
-        arrays.head_p,
-        arrays.head_samples,
-        arrays.mode,
-        n_steps,
-        arrays.seed,
-        0,
-        np.zeros(kernel.N_METRICS),
-        record,
-        1,
-    )
+    fresh = arrays._replace(control_s=arrays.control_s.copy(), plant_s=arrays.plant_s.copy())
+    kernel.run_scenario(fresh, n_steps, 0, np.zeros(kernel.N_METRICS), record, 1)
     return Trajectory(
-        position_mm=record[:, kernel.REC_POSITION].copy(),
-        force_measured_n=record[:, kernel.REC_FORCE_MEASURED].copy(),
+        position_mm=record[:, kernel.RECORD.x_mm].copy(),
+        force_measured_n=record[:, kernel.RECORD.force_measured_n].copy(),
     )
 
 
@@ -223,23 +211,9 @@ def time_kernel_single(arrays: ScenarioArrays, n_steps: int, window: int, repeat
     no_record = np.zeros((0, kernel.N_RECORD))
 
     def once() -> float:
-        control_s, plant_s = arrays.control_s.copy(), arrays.plant_s.copy()
+        fresh = arrays._replace(control_s=arrays.control_s.copy(), plant_s=arrays.plant_s.copy())
         start = time.perf_counter()
-        kernel.run_scenario(
-            arrays.control_p,
-            control_s,
-            arrays.plant_p,
-            plant_s,
-            arrays.head_p,
-            arrays.head_samples,
-            arrays.mode,
-            n_steps,
-            arrays.seed,
-            window,
-            metrics,
-            no_record,
-            1,
-        )
+        kernel.run_scenario(fresh, n_steps, window, metrics, no_record, 1)
         return time.perf_counter() - start
 
     once()  # compile, or load the cached machine code
@@ -266,30 +240,13 @@ def batch_inputs(config: Config, n: int) -> list[ScenarioArrays]:
 def time_kernel_batch(config: Config, n: int, n_steps: int, window: int, repeats: int) -> Rate:
     """``run_batch`` on ``n`` scenarios; the rate counts scenario-steps."""
     scenarios = batch_inputs(config, n)
-    stacked = {
-        name: np.stack([getattr(s, name) for s in scenarios])
-        for name in ("control_p", "control_s", "plant_p", "plant_s", "head_p", "head_samples")
-    }
-    modes = np.array([s.mode for s in scenarios], dtype=np.int64)
-    seeds = 1000 + np.arange(n, dtype=np.int64)
+    stacked = stack_batch([s._replace(seed=1000 + i) for i, s in enumerate(scenarios)])
     metrics = np.zeros((n, kernel.N_METRICS))
 
     def once(steps: int) -> float:
-        control_s, plant_s = stacked["control_s"].copy(), stacked["plant_s"].copy()
+        fresh = stacked._replace(control_s=stacked.control_s.copy(), plant_s=stacked.plant_s.copy())
         start = time.perf_counter()
-        kernel.run_batch(
-            stacked["control_p"],
-            control_s,
-            stacked["plant_p"],
-            plant_s,
-            stacked["head_p"],
-            stacked["head_samples"],
-            modes,
-            steps,
-            seeds,
-            min(window, steps - 1),
-            metrics,
-        )
+        kernel.run_batch(fresh, steps, min(window, steps - 1), metrics)
         return time.perf_counter() - start
 
     once(10)  # compile or load, and start the thread pool
@@ -303,13 +260,10 @@ def time_supervised(config: Config, repeats: int) -> Rate:
 
     def once() -> tuple[float, int]:
         scenario = ProcedureScenario.build(config, Mode.FORCE_DOB, motion, (), SEED)
-        summary = np.zeros(procedure_kernel.N_SUMMARY)
-        detections = np.zeros((8, procedure_kernel.N_DETECTION))
-        events = np.zeros((procedure_kernel.MAX_EVENTS, procedure_kernel.N_EVENT))
-        no_record = np.zeros((0, procedure_kernel.N_RECORD))
+        out = procedure_kernel.procedure_outputs(max_steps)
         start = time.perf_counter()
-        scenario.run(max_steps, settle_steps, summary, detections, events, no_record)
-        return time.perf_counter() - start, int(summary[procedure_kernel.SUMMARY.steps])
+        scenario.run(max_steps, settle_steps, out)
+        return time.perf_counter() - start, int(out.summary[procedure_kernel.SUMMARY.steps])
 
     _, steps = once()  # compile, or load the cached machine code
     return Rate.from_times([once()[0] for _ in range(repeats)], steps)

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import statistics
 import sys
@@ -47,11 +46,13 @@ from typing import Any
 import numba
 import numpy as np
 
+from headmotion.layout import stack_batch
 from headmotion.plant.head import parse_head_motion
 from headmotion.sim import kernel
 from headmotion.sim.scenario import ScenarioArrays, build_scenario, metrics_from_sums, window_steps
+from headmotion.sweep.check import check_plan
+from headmotion.sweep.plan import SweepPlan
 from headmotion.sweep.run import InProcess, local_cluster, run_sweep
-from headmotion.sweep.spec import SweepPlan
 
 IN_PROCESS_TARGET = 0.8
 """In-process sweep rate / bare run_batch rate, at least (issue 10)."""
@@ -94,7 +95,7 @@ def spec(settings: Settings) -> dict[str, Any]:
 def plan_for(settings: Settings) -> SweepPlan:
     """The checked plan of the benchmark's sweep."""
     plan = SweepPlan.from_dict(spec(settings), "benchmark sweep spec")
-    plan.check()
+    check_plan(plan)
     return plan
 
 
@@ -130,7 +131,7 @@ def built_arrays(plan: SweepPlan) -> tuple[list[ScenarioArrays], int, int, float
         key = (config.membrane.stiffness_ratio, motion_spec)
         if key not in built:
             built[key] = build_scenario(config, scenario.mode, parse_head_motion(motion_spec))
-        arrays.append(dataclasses.replace(built[key], seed=scenario.seed))
+        arrays.append(built[key]._replace(seed=scenario.seed))
     experiment = config.experiment
     n_steps, first = window_steps(config, experiment.duration_s, experiment.window_start_s)
     return arrays, n_steps, first, config.simulation.control_period_s
@@ -141,16 +142,7 @@ class BareBatch:
 
     def __init__(self, plan: SweepPlan) -> None:
         arrays, self.n_steps, self.first, self.period = built_arrays(plan)
-        width = max(len(a.head_samples) for a in arrays)
-        self.heads = np.zeros((len(arrays), width))
-        for row, a in enumerate(arrays):
-            self.heads[row, : len(a.head_samples)] = a.head_samples
-        self.stacked = {
-            name: np.ascontiguousarray(np.stack([getattr(a, name) for a in arrays]))
-            for name in ("control_p", "control_s", "plant_p", "plant_s", "head_p")
-        }
-        self.modes = np.array([a.mode for a in arrays], dtype=np.int64)
-        self.seeds = np.array([a.seed for a in arrays], dtype=np.int64)
+        self.stacked = stack_batch(arrays)
         self.sums = np.zeros((len(arrays), kernel.N_METRICS))
         self.mode = plan.scenario(0).mode
         self.run(10)  # load the cached machine code and start the thread pool
@@ -158,21 +150,10 @@ class BareBatch:
     def run(self, steps: int | None = None) -> float:
         """One call of ``run_batch`` on fresh states; returns its wall time."""
         steps = self.n_steps if steps is None else steps
-        control_s, plant_s = self.stacked["control_s"].copy(), self.stacked["plant_s"].copy()
+        stacked = self.stacked
+        fresh = stacked._replace(control_s=stacked.control_s.copy(), plant_s=stacked.plant_s.copy())
         start = time.perf_counter()
-        kernel.run_batch(
-            self.stacked["control_p"],
-            control_s,
-            self.stacked["plant_p"],
-            plant_s,
-            self.stacked["head_p"],
-            self.heads,
-            self.modes,
-            steps,
-            self.seeds,
-            min(self.first, steps - 1),
-            self.sums,
-        )
+        kernel.run_batch(fresh, steps, min(self.first, steps - 1), self.sums)
         return time.perf_counter() - start
 
     def rms_force_errors(self) -> np.ndarray:

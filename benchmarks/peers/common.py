@@ -36,7 +36,7 @@ from headmotion.plant.contact import MembraneModel
 from headmotion.plant.noise import normal_pair
 from headmotion.plant.sensors import SensorModel
 from headmotion.plant.stage import StageModel
-from headmotion.sim import kernel
+from headmotion.sim import plant
 from headmotion.sim.scenario import ScenarioArrays
 
 Matrix = tuple[tuple[float, ...], ...]
@@ -66,13 +66,13 @@ class SineHead:
     @classmethod
     def from_program(cls, head_p: NDArray[np.float64]) -> SineHead:
         """Read a ``SINES`` program; recorded head motion is not supported by the peers."""
-        if head_p[head_program.KIND] != head_program.SINES:
+        if head_p[head_program.PARAMS.kind] != head_program.SINES:
             raise ValueError("the peers only run sine head motion")
         terms = []
-        for i in range(int(head_p[head_program.COUNT])):
-            base = head_program.TERMS + 3 * i
+        for i in range(int(head_p[head_program.PARAMS.length])):
+            base = head_program.PARAMS.terms + 3 * i
             terms.append((float(head_p[base]), float(head_p[base + 1]), float(head_p[base + 2])))
-        return cls(float(head_p[head_program.OFFSET]), tuple(terms))
+        return cls(float(head_p[head_program.PARAMS.offset]), tuple(terms))
 
     def position(self, t: float) -> float:
         """d(t) in mm."""
@@ -339,13 +339,13 @@ class ForceController:
     @classmethod
     def from_params(cls, p: NDArray[np.float64]) -> ForceController:
         return cls(
-            float(p[pid.KP]),
-            float(p[pid.KI]),
-            float(p[pid.DERIV_A]),
-            float(p[pid.DERIV_B]),
-            float(p[pid.TS]),
-            float(p[pid.OUT_MIN]),
-            float(p[pid.OUT_MAX]),
+            float(p[pid.PARAMS.kp]),
+            float(p[pid.PARAMS.ki]),
+            float(p[pid.PARAMS.derivative_a]),
+            float(p[pid.PARAMS.derivative_b]),
+            float(p[pid.PARAMS.ts]),
+            float(p[pid.PARAMS.out_min]),
+            float(p[pid.PARAMS.out_max]),
         )
 
     def step(
@@ -394,28 +394,28 @@ class MotionController:
 
     @classmethod
     def from_params(cls, p: NDArray[np.float64]) -> MotionController:
-        f = p[motion.FRICTION :]
+        f = p[span(motion.MotionParams, "friction")]
         return cls(
-            float(p[motion.KP]),
-            float(p[motion.KI]),
-            float(p[motion.KD]),
-            float(p[motion.RATE_A]),
-            float(p[motion.RATE_B]),
-            float(p[motion.TS]),
-            float(p[motion.U_LIMIT]),
-            float(p[motion.VELOCITY_A]),
-            bool(f[friction.FC_ENABLED]),
-            float(f[friction.SIGMA]),
-            float(f[friction.DELTA]),
-            1.0 / float(f[friction.INV_SIGN_BAND]),
-            bool(f[friction.SMC_ENABLED]),
-            float(f[friction.RHO]),
-            float(f[friction.BOUNDARY]),
-            float(f[friction.K_MAX]),
-            float(f[friction.PROJ_WIDTH]),
-            float(f[friction.W_INTEGRAL]),
-            float(f[friction.W_ERROR]),
-            float(f[friction.W_RATE]),
+            float(p[motion.PARAMS.kp]),
+            float(p[motion.PARAMS.ki]),
+            float(p[motion.PARAMS.kd]),
+            float(p[motion.PARAMS.rate_a]),
+            float(p[motion.PARAMS.rate_b]),
+            float(p[motion.PARAMS.ts]),
+            float(p[motion.PARAMS.command_limit]),
+            float(p[motion.PARAMS.velocity_pole]),
+            bool(f[friction.PARAMS.coulomb_enabled]),
+            float(f[friction.PARAMS.sigma]),
+            float(f[friction.PARAMS.delta]),
+            1.0 / float(f[friction.PARAMS.inverse_sign_band]),
+            bool(f[friction.PARAMS.sliding_enabled]),
+            float(f[friction.PARAMS.rho]),
+            float(f[friction.PARAMS.boundary]),
+            float(f[friction.PARAMS.k_max]),
+            float(f[friction.PARAMS.projection_width]),
+            float(f[friction.PARAMS.weight_integral]),
+            float(f[friction.PARAMS.weight_error]),
+            float(f[friction.PARAMS.weight_rate]),
         )
 
     def coulomb_compensation(self, velocity: float) -> float:
@@ -519,8 +519,8 @@ class LoopSpec:
         if arrays.mode != int(cascade.Mode.FORCE_DOB):
             raise ValueError("the peers implement the force+dob mode only")
         p, s = arrays.control_p, arrays.control_s
-        head = SineHead.from_program(arrays.head_p)
-        position0 = float(arrays.plant_s[kernel.STAGE_STATE])
+        head = SineHead.from_program(arrays.plant_p[span(plant.PlantParams, "head")])
+        position0 = float(arrays.plant_s[plant.POSITION])
         force_state0 = s[span(cascade.CascadeState, "force")]
         desired_force = float(p[cascade.PARAMS.desired_force])
         return cls(
@@ -542,7 +542,7 @@ class LoopSpec:
             indentation0_mm=position0 - head.position(0.0),
             # the scenario starts the controller from these readings (see Cascade.initial_state)
             measured_position0_mm=float(s[cascade.STATE.hold_position]),
-            measured_force0_n=desired_force - float(force_state0[pid.PREV_ERROR]),
+            measured_force0_n=desired_force - float(force_state0[pid.STATE.previous_error]),
             force_state0=tuple(float(v) for v in force_state0),
             motion_state0=tuple(float(v) for v in s[span(cascade.CascadeState, "motion")]),
         )

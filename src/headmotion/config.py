@@ -36,7 +36,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from headmotion.errors import UserError
 
-PresetName = Literal["paper", "ideal"]
 MAX_PLANT_SUBSTEPS = 50
 """The simulator stores fused membrane gains for each sub-step of a control period."""
 PRESET_NAMES: tuple[str, ...] = ("paper", "ideal")

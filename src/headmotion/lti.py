@@ -6,26 +6,39 @@ per-sample code reads (:class:`DigitalFilter`, :func:`filter_step`). The packed 
 room for :data:`MAX_ORDER` states, so a block's parameter vector has a fixed length whatever
 the model order, and batches of scenarios stack into 2-D arrays.
 
-Packed filter layout (``DF_PARAMS`` entries)::
+Packed filter layout (:class:`FilterParams`, ``N_FILTER_PARAMS`` entries)::
 
     [order, b_0 .. b_MAX_ORDER, a_1 .. a_MAX_ORDER]     (a_0 = 1)
+
+and its state is ``MAX_ORDER`` entries, the direct form's delays.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import scipy.signal
 from numba import njit
 from numpy.typing import NDArray
 
+from headmotion.layout import packed
+
 MAX_ORDER = 6
-DF_ORDER = 0
-DF_B = 1
-DF_A = DF_B + MAX_ORDER + 1
-DF_PARAMS = DF_A + MAX_ORDER
+
+
+class FilterParams(NamedTuple):
+    """Parameter layout of a packed :class:`DigitalFilter`: field sizes."""
+
+    order: int = 1
+    b: int = MAX_ORDER + 1  # b_0 .. b_MAX_ORDER
+    a: int = MAX_ORDER  # a_1 .. a_MAX_ORDER (a_0 = 1)
+
+
+FILTER, N_FILTER_PARAMS = packed(FilterParams)
+N_FILTER_STATE = MAX_ORDER
+"""State of a packed filter: the delays of its direct form."""
 
 Method = Literal["tustin", "zoh"]
 _SCIPY_METHOD = {"tustin": "bilinear", "zoh": "zoh"}
@@ -134,10 +147,10 @@ class DigitalFilter:
         n = self.order
         if n > MAX_ORDER:
             raise ValueError(f"order {n} exceeds MAX_ORDER = {MAX_ORDER}")
-        p = np.zeros(DF_PARAMS)
-        p[DF_ORDER] = n
-        p[DF_B : DF_B + n + 1] = self.b
-        p[DF_A : DF_A + n] = self.a[1:]
+        p = np.zeros(N_FILTER_PARAMS)
+        p[FILTER.order] = n
+        p[FILTER.b : FILTER.b + n + 1] = self.b
+        p[FILTER.a : FILTER.a + n] = self.a[1:]
         return p
 
     def steady_state(self, u: float) -> NDArray[np.float64]:
@@ -154,26 +167,53 @@ def filter_step(
 ) -> float:
     """One sample of a packed :class:`DigitalFilter`: returns ``y[k]``, advances ``state``.
 
-    ``p_at`` and ``s_at`` locate the filter inside larger parameter and state vectors.
+    Parameters
+    ----------
+    p, state
+        Vectors holding the filter's parameters (:class:`FilterParams`) and its state.
+    u
+        The input sample.
+    p_at, s_at
+        Where the filter lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The output sample.
     """
-    n = int(p[p_at + DF_ORDER])
+    n = int(p[p_at + FILTER.order])
+    b = p_at + FILTER.b
+    a = p_at + FILTER.a
     if n == 0:
-        return p[p_at + DF_B] * u
-    y = p[p_at + DF_B] * u + state[s_at + 0]
+        return p[b] * u
+    y = p[b] * u + state[s_at + 0]
     for i in range(n - 1):
-        state[s_at + i] = state[s_at + i + 1] + p[p_at + DF_B + i + 1] * u - p[p_at + DF_A + i] * y
-    state[s_at + n - 1] = p[p_at + DF_B + n] * u - p[p_at + DF_A + n - 1] * y
+        state[s_at + i] = state[s_at + i + 1] + p[b + i + 1] * u - p[a + i] * y
+    state[s_at + n - 1] = p[b + n] * u - p[a + n - 1] * y
     return y
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def filter_dc_gain(p: NDArray[np.float64], p_at: int = 0) -> float:
-    """The DC gain ``b(1)/a(1)`` of a packed :class:`DigitalFilter`."""
-    n = int(p[p_at + DF_ORDER])
+    """The DC gain ``b(1)/a(1)`` of a packed :class:`DigitalFilter`.
+
+    Parameters
+    ----------
+    p
+        A vector holding the filter's parameters.
+    p_at
+        Where they lie in it.
+
+    Returns
+    -------
+    float
+        The gain at z = 1.
+    """
+    n = int(p[p_at + FILTER.order])
     numerator = 0.0
     denominator = 1.0
     for i in range(n + 1):
-        numerator += p[p_at + DF_B + i]
+        numerator += p[p_at + FILTER.b + i]
     for i in range(n):
-        denominator += p[p_at + DF_A + i]
+        denominator += p[p_at + FILTER.a + i]
     return numerator / denominator

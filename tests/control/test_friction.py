@@ -12,24 +12,24 @@ from headmotion.control.friction import coulomb_compensation, sliding_mode_step,
 def params(**overrides: float) -> np.ndarray:
     p = np.zeros(friction.N_PARAMS)
     values = dict(
-        FC_ENABLED=1.0,
-        SIGMA=0.45,
-        DELTA=0.05,
-        INV_SIGN_BAND=1 / 0.05,
-        SMC_ENABLED=1.0,
-        RHO=2.0,
-        BOUNDARY=0.3,
-        INV_BOUNDARY=1 / 0.3,
-        K_MAX=0.3,
-        PROJ_WIDTH=0.03,
-        W_INTEGRAL=160.0,
-        W_ERROR=40.5,
-        W_RATE=0.0994,
-        TS=0.001,
+        coulomb_enabled=1.0,
+        sigma=0.45,
+        delta=0.05,
+        inverse_sign_band=1 / 0.05,
+        sliding_enabled=1.0,
+        rho=2.0,
+        boundary=0.3,
+        inverse_boundary=1 / 0.3,
+        k_max=0.3,
+        projection_width=0.03,
+        weight_integral=160.0,
+        weight_error=40.5,
+        weight_rate=0.0994,
+        ts=0.001,
     )
     values.update(overrides)
     for name, value in values.items():
-        p[getattr(friction, name)] = value
+        p[getattr(friction.PARAMS, name)] = value
     return p
 
 
@@ -42,7 +42,7 @@ def test_asymmetric_coulomb_compensation(velocity: float, expected: float) -> No
 
 
 def test_disabled_terms_are_zero() -> None:
-    p = params(FC_ENABLED=0.0, SMC_ENABLED=0.0)
+    p = params(coulomb_enabled=0.0, sliding_enabled=0.0)
     assert coulomb_compensation(p, 3.0) == 0.0
     assert sliding_mode_step(p, np.array([0.2]), 1.0, 1.0, 1.0) == 0.0
 
@@ -55,7 +55,7 @@ def test_projection_passes_inside_and_stops_at_band_edge() -> None:
 
 
 def test_switching_gain_adapts_and_stays_bounded() -> None:
-    p = params(RHO=10.0)
+    p = params(rho=10.0)
     state = np.array([0.0])
     outputs = [sliding_mode_step(p, state, 0.0, 0.05, 0.0) for _ in range(20000)]  # s = 2.0 V
     assert 0.3 < state[0] <= 0.3 + 0.03
@@ -72,7 +72,7 @@ def test_no_adaptation_and_linear_output_inside_boundary_layer() -> None:
 
 
 def test_large_discrete_adaptation_steps_never_leave_the_band() -> None:
-    p = params(RHO=1e5)
+    p = params(rho=1e5)
     state = np.array([0.0])
     for _ in range(100):
         sliding_mode_step(p, state, 0.0, 0.05, 0.0)

@@ -8,11 +8,7 @@ import numpy as np
 import pytest
 
 from headmotion.config import FAULT_KINDS, load_config
-from headmotion.control.cascade import Mode
-from headmotion.experiments.faults import draw_fault, run_campaign, state_spans
-from headmotion.plant.head import sine
-from headmotion.procedure.steps import STATE_NAMES
-from headmotion.sim.procedure import simulate_procedure
+from headmotion.experiments.faults import draw_fault, run_campaign
 
 
 @pytest.fixture(scope="module")
@@ -57,14 +53,6 @@ def test_rows_are_one_per_run(campaign) -> None:
     rows = campaign.rows()
     assert all(len(values) == 60 for values in rows.values())
     assert set(rows["kind"]) <= set(FAULT_KINDS)
-
-
-def test_state_spans_follow_the_events(config) -> None:
-    result = simulate_procedure(config, Mode.FORCE_DOB, sine(0.05, 0.5))
-    spans = state_spans(result)
-    assert next(iter(spans)) == "STANDOFF" and "DONE" in spans
-    assert spans["STANDOFF"] == (0.0, pytest.approx(0.2))
-    assert all(name in STATE_NAMES for name in spans)
 
 
 def test_startles_are_drawn_within_the_stage_s_reach(config) -> None:

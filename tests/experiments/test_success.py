@@ -1,10 +1,6 @@
-"""The success-rate study: its cases, the Wilson interval, and one tiny run."""
+"""The success-rate study: its cases and one tiny run."""
 
 from __future__ import annotations
-
-import math
-
-import pytest
 
 from headmotion.config import load_config
 from headmotion.experiments.success import (
@@ -12,20 +8,7 @@ from headmotion.experiments.success import (
     study_cases,
     study_markdown,
     success_study,
-    wilson,
 )
-
-
-def wilson_closed_form(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return centre - half, centre + half
-
-
-@pytest.mark.parametrize(("k", "n"), [(0, 10), (3, 10), (10, 10), (57, 100)])
-def test_wilson_interval_matches_its_closed_form(k, n) -> None:
-    assert wilson(k, n) == pytest.approx(wilson_closed_form(k, n), abs=1e-12)
 
 
 def test_cases_cover_the_paper_and_beyond() -> None:

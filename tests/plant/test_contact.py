@@ -6,7 +6,13 @@ import control as ct
 import numpy as np
 import pytest
 
-from headmotion.plant.contact import MembraneModel, contact_force, contact_period, membrane_load
+from headmotion.plant.contact import (
+    STATE,
+    MembraneModel,
+    contact_force,
+    contact_period,
+    membrane_load,
+)
 
 H = 1e-4
 SUBSTEPS = 10
@@ -21,7 +27,9 @@ def drive(model: MembraneModel, loads: np.ndarray, initial: float = 0.0) -> np.n
     out = np.empty(len(periods))
     for k, period in enumerate(periods):
         out[k] = contact_force(p, state, float(period[0]))
-        contact_period(p, state, np.array([membrane_load(p, float(v)) for v in period]))
+        loads = [membrane_load(p, float(v)) for v in period]
+        state[STATE.loads : STATE.loads + len(loads)] = loads
+        contact_period(p, state)
     return out
 
 

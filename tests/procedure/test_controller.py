@@ -1,4 +1,4 @@
-"""The device controller glue: rejected samples, operator requests, and config checks."""
+"""The device controller: rejected samples, operator requests, and config checks."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from headmotion.errors import UserError
 from headmotion.procedure import steps
 from headmotion.procedure import supervisor as sup
 from headmotion.procedure.controller import (
-    GLUE,
+    STATE,
     ControllerArrays,
     check_procedure_config,
 )
@@ -51,7 +51,7 @@ def test_starts_at_the_standoff_holding_position(config) -> None:
     command = sample(c)
     assert state(c) == ("STANDOFF", "ARMED")
     assert command == pytest.approx(0.0, abs=1e-12)  # at the reference, at rest
-    assert c.glue[GLUE.accepted] == 1.0 and c.glue[GLUE.enable] == 1.0
+    assert c.state[STATE.accepted] == 1.0 and c.state[STATE.enable] == 1.0
 
 
 @pytest.mark.parametrize(
@@ -75,7 +75,7 @@ def test_a_bad_sample_holds_the_command_and_leaves_the_controller_alone(config, 
     readings = {"position": -1.4995, "force": 0.0} | bad
     command = sample(c, **readings)
     assert command == previous
-    assert c.glue[GLUE.accepted] == 0.0
+    assert c.state[STATE.accepted] == 0.0
     assert np.array_equal(c.cascade_s, cascade_state)
     assert np.array_equal(c.procedure_s, procedure_state)
     assert state(c)[1] == "ARMED"  # one bad sample is no trip
@@ -136,7 +136,7 @@ def test_disable_sends_zero_with_the_drive_off(config) -> None:
     c.supervisor_s[sup.STATE.latched] = sup.ALARM.stall
     sup.enter_safe_state(c.supervisor_s, sup.DISABLE, sup.ALARM.stall)
     assert sample(c, position=-1.5) == 0.0
-    assert c.glue[GLUE.enable] == 0.0
+    assert c.state[STATE.enable] == 0.0
 
 
 def test_mode_none_is_refused(config) -> None:

@@ -26,8 +26,9 @@ def machine(config, position=-1.5):
     return procedure.params(), procedure.initial_state(position)
 
 
-def step(p, s, position=-1.5, force=0.0, estimate=0.0, cutter=-0.3, pause=False):
-    steps.procedure_step(p, s, position, force, estimate, cutter, pause)
+def step(p, s, position=-1.5, force=0.0, cutter=-0.3, pause=False):
+    s[S.position], s[S.force], s[S.cutter], s[S.pause] = position, force, cutter, float(pause)
+    steps.procedure_step(p, s)
     return steps.STATE_NAMES[int(s[S.step])]
 
 

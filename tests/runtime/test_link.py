@@ -207,13 +207,15 @@ def test_device_ignores_other_peers_and_bad_commands(device_sim, tmp_path: Path)
         intruder.bind(("127.0.0.1", 0))
         intruder.settimeout(0.2)
         for kind, a in ((wire.HELLO, 1e6), (wire.COMMAND, 5.0), (wire.COMMAND, -5.0)):
-            n = wire.encode(buf, words, kind, 1, 0, a, 0.0, 0.0, wire.ENABLE)
+            n = wire.encode(buf, words, wire.packet_fields(kind, 1, 0, a, 0.0, 0.0, wire.ENABLE))
             intruder.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
         with pytest.raises(TimeoutError):
             intruder.recv(256)  # never answered
         # from the paired address: a voltage beyond the stage's limit, and a NaN, are refused
         for stage_v in (1e9, math.nan):
-            n = wire.encode(buf, words, wire.COMMAND, 1, 0, stage_v, 0.0, 0.0, wire.ENABLE)
+            n = wire.encode(
+                buf, words, wire.packet_fields(wire.COMMAND, 1, 0, stage_v, 0.0, 0.0, wire.ENABLE)
+            )
             link._socket.send(buf[:n].tobytes())  # type: ignore[union-attr]
         time.sleep(0.05)
         assert not link.read(time.monotonic_ns() + 50_000_000)  # no sample answers them
@@ -232,36 +234,49 @@ def test_device_ignores_other_peers_and_bad_commands(device_sim, tmp_path: Path)
 )
 @given(st.lists(st.binary(min_size=0, max_size=wire.MAX_PACKET + 4), min_size=1, max_size=8))
 def test_fuzzed_datagrams_never_stop_the_device(device_sim_for_fuzz, datagrams) -> None:
+    """Random datagrams from an unknown peer: the device neither stops nor answers them."""
     sim, sender = device_sim_for_fuzz
     for data in datagrams:
         if len(data) >= 8 and data[:2] == b"HM" and data[3] == wire.HELLO:
             continue  # a valid-looking HELLO could pair: keep the device unpaired
         sender.sendto(data, ("127.0.0.1", sim.port))
+    assert sim.process.poll() is None, sim.process.returncode
+    with pytest.raises(BlockingIOError):  # nothing ever answers an unpaired device's garbage
+        sender.recv(256)
 
 
-@pytest.fixture(scope="module")
-def device_sim_for_fuzz(tmp_path_factory) -> Any:
-    """One device-sim for all the fuzz examples; it must still pair at the end."""
-    from tests.runtime.conftest import DeviceSimProcess
-
-    sim = DeviceSimProcess([])
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sender.bind(("127.0.0.1", 0))
-    yield sim, sender
-    # still alive and answering: a valid HELLO pairs
+def test_after_fuzzed_datagrams_the_device_still_pairs(device_sim_for_fuzz) -> None:
+    """The same device as the fuzz test's: alive, a valid HELLO still pairs, nothing moved."""
+    sim, sender = device_sim_for_fuzz
     buf, words = wire.packet_buffer()
-    n = wire.encode(buf, words, wire.HELLO, 0, 0, 1e6, 0.0, 0.0, 0)
+    n = wire.encode(buf, words, wire.packet_fields(wire.HELLO, 0, 0, 1e6, 0.0, 0.0, 0))
+    sender.setblocking(True)
     sender.settimeout(2.0)
     sender.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
     answer = sender.recv(256)
     assert answer[:2] == b"HM" and answer[3] == wire.HELLO
     assert zlib.crc32(answer[:-4]) == int.from_bytes(answer[-4:], "little")
     summary = sim.stop()
-    sender.close()
     assert sim.process.returncode in (0, -2, 130), sim.process.returncode
     assert summary["periods"] == 0
     assert summary["packets"]["received"] > 0
     assert np.isfinite(summary["position_mm"])
+
+
+@pytest.fixture(scope="module")
+def device_sim_for_fuzz(tmp_path_factory) -> Any:
+    """One device-sim for all the fuzz examples, and a socket that sends them (non-blocking)."""
+    from tests.runtime.conftest import DeviceSimProcess
+
+    sim = DeviceSimProcess([])
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sender.bind(("127.0.0.1", 0))
+    sender.setblocking(False)
+    yield sim, sender
+    sender.close()
+    if sim.process.poll() is None:
+        sim.process.kill()
+        sim.process.wait()
 
 
 def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
@@ -276,12 +291,14 @@ def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
 
     def serve() -> None:
         data, peer = device.recvfrom(256)  # the HELLO
-        n = wire.encode(buf, words, wire.HELLO, 0, 0, 1_000_000.0, 0.0, 0.0, 0)
+        n = wire.encode(buf, words, wire.packet_fields(wire.HELLO, 0, 0, 1_000_000.0, 0.0, 0.0, 0))
         device.sendto(buf[:n].tobytes(), peer)
         for _ in range(200):
             data, peer = device.recvfrom(256)
             seq = int.from_bytes(data[4:8], "little")
-            n = wire.encode(buf, words, wire.SAMPLE, seq, seq * 1_000_000, 0.1, 0.04, 0.0, 3)
+            n = wire.encode(
+                buf, words, wire.packet_fields(wire.SAMPLE, seq, seq * 1_000_000, 0.1, 0.04, 0.0, 3)
+            )
             held.append((seq, buf[:n].tobytes()))
             if len(held) > 150:  # the stall is over: everything it held, in order
                 for _, packet in held:

@@ -11,7 +11,7 @@ from headmotion.config import load_config
 from headmotion.control.cascade import Mode
 from headmotion.plant.head import parse_head_motion
 from headmotion.procedure import supervisor as sup
-from headmotion.runtime.device import ReplayDevice, SimDevice
+from headmotion.runtime.devicesim import ReplayDevice, SimDevice
 from headmotion.runtime.logs import ROW, RunLog, read_events, read_samples, reserved_events
 from headmotion.runtime.loop import SYNC_SAMPLES, RequestSource, run_loop
 from headmotion.sim.procedure import simulate_procedure

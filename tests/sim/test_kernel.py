@@ -8,6 +8,7 @@ import pytest
 
 from headmotion.config import with_overrides
 from headmotion.control.cascade import Mode
+from headmotion.layout import stack_batch
 from headmotion.plant.head import sine
 from headmotion.sim import kernel
 from headmotion.sim.scenario import build_scenario, simulate, window_steps
@@ -22,41 +23,36 @@ def batch_inputs(config, n: int):
         mode = (Mode.FORCE, Mode.FORCE_DOB, Mode.NONE)[i % 3]
         scenarios.append((varied, mode, sine(0.05 + 0.05 * (i % 4), 0.5 + 0.25 * (i % 3)), 100 + i))
     arrays = [build_scenario(c, m, h, seed) for c, m, h, seed in scenarios]
-    stack = lambda name: np.stack([getattr(a, name) for a in arrays])  # noqa: E731
-    return scenarios, arrays, stack
+    return scenarios, arrays
 
 
 def run_batch(config, n: int, threads: int | None = None, rows: slice = slice(None)) -> np.ndarray:
-    _, arrays, stack = batch_inputs(config, n)
+    _, arrays = batch_inputs(config, n)
     n_steps, first = window_steps(config, DURATION, 1.0)
-    inputs = [
-        stack(name)[rows].copy()
-        for name in ("control_p", "control_s", "plant_p", "plant_s", "head_p", "head_samples")
-    ]
-    modes = np.array([a.mode for a in arrays], dtype=np.int64)[rows]
-    seeds = np.array([a.seed for a in arrays], dtype=np.int64)[rows]
-    metrics = np.zeros((len(modes), kernel.N_METRICS))
+    batch = stack_batch(arrays[rows])
+    metrics = np.zeros((len(batch.mode), kernel.N_METRICS))
     previous = numba.get_num_threads()
     if threads is not None:
         numba.set_num_threads(threads)
     try:
-        kernel.run_batch(*inputs, modes, n_steps, seeds, first, metrics)
+        kernel.run_batch(batch, n_steps, first, metrics)
     finally:
         numba.set_num_threads(previous)
     return metrics
 
 
 def test_batch_equals_single_scenarios(paper_config) -> None:
-    scenarios, _, _ = batch_inputs(paper_config, 6)
+    scenarios, _ = batch_inputs(paper_config, 6)
     metrics = run_batch(paper_config, 6)
     for row, (config, mode, motion, seed) in zip(metrics, scenarios, strict=True):
         single = simulate(config, mode, motion, DURATION, 1.0, seed=seed).metrics
-        assert row[kernel.FORCE_ERROR_SQ] > 0.0
-        n = row[kernel.WINDOW_STEPS]
-        assert np.sqrt(row[kernel.FORCE_ERROR_SQ] / n) == single.rms_force_error_n
-        assert row[kernel.ESTIMATE_ERROR_MAX] * 1000 == single.max_estimation_error_um
+        m = kernel.METRIC
+        assert row[m.force_error_sq] > 0.0
+        n = row[m.window_steps]
+        assert np.sqrt(row[m.force_error_sq] / n) == single.rms_force_error_n
+        assert row[m.estimate_error_max] * 1000 == single.max_estimation_error_um
         assert (
-            row[kernel.CONTACT_LOST_STEPS] * paper_config.simulation.control_period_s
+            row[m.contact_lost_steps] * paper_config.simulation.control_period_s
             == single.contact_lost_s
         )
 

@@ -11,9 +11,10 @@ from hypothesis import strategies as st
 
 from headmotion.config import FAULT_KINDS, load_config
 from headmotion.control.cascade import Mode
-from headmotion.experiments.faults import STEP_STATES, fault_window, state_spans
+from headmotion.experiments.faults import STEP_STATES, fault_window
 from headmotion.plant.faults import COUNT_KINDS, SIGNED_KINDS, Fault
 from headmotion.plant.head import parse_head_motion, sine
+from headmotion.procedure.outcome import state_spans
 from headmotion.sim.procedure import (
     ProcedureScenario,
     run_procedures,
@@ -145,7 +146,7 @@ def test_batch_equals_single(config) -> None:
 
 @pytest.fixture(scope="module")
 def windows(config, baseline):
-    spans = state_spans(baseline)
+    spans = state_spans(baseline.events, baseline.duration_s)
     return {
         (kind, step): fault_window(spans, kind, step)
         for kind in FAULT_KINDS

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from headmotion.sweep.spec import SweepPlan, load_spec
+from headmotion.sweep.check import load_spec
+from headmotion.sweep.plan import SweepPlan
 
 SIMULATION = """
 [sweep]

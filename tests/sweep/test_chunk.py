@@ -10,12 +10,11 @@ import pytest
 
 from headmotion.analysis.design import is_stable
 from headmotion.analysis.loops import LoopModels
-from headmotion.experiments.faults import with_phase
-from headmotion.plant.head import parse_head_motion
+from headmotion.plant.head import parse_head_motion, with_phase
 from headmotion.sim.procedure import simulate_procedure
 from headmotion.sim.scenario import simulate
 from headmotion.sweep.chunk import BUILD_ONLY_SECTIONS, _group_key, n_chunks, run_chunk
-from headmotion.sweep.spec import SweepPlan
+from headmotion.sweep.plan import SweepPlan
 from tests.sweep.specs import PROCEDURE, SIMULATION, plan_of
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from headmotion.sweep.spec import load_spec
+from headmotion.sweep.check import load_spec
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 EXPECTED = {

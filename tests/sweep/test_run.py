@@ -16,8 +16,8 @@ import pytest
 
 from headmotion.cli.app import main
 from headmotion.errors import UserError
+from headmotion.sweep.plan import SweepPlan
 from headmotion.sweep.run import CHUNKS, DaskExecutor, InProcess, chunk_path, run_sweep
-from headmotion.sweep.spec import SweepPlan
 from tests.sweep.specs import SIMULATION, plan_of, write
 
 # 48 scenarios of 4 s in 16 chunks: several chunks still run when the first one is back

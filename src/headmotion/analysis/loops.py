@@ -32,9 +32,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from headmotion.config import Config
-from headmotion.control.cascade import Mode
+from headmotion.control.cascade import Cascade, Mode
 from headmotion.control.dob import QFilter
-from headmotion.control.tuning import motion_gains
+from headmotion.control.motion import MotionController, closed_motion_loop
+from headmotion.control.pid import PIDF
+from headmotion.plant.stage import StageModel
 
 Complex = NDArray[np.complex128]
 
@@ -66,28 +68,38 @@ class LoopModels:
     def from_config(cls, config: Config, with_compensators: bool = True) -> LoopModels:
         """The linear loop models of ``config`` (true membrane with its stiffness ratio).
 
-        ``with_compensators`` also builds the blocks of every compensating mode (the paper's
-        DOB among them); without, only ``force+dob`` can be analysed (that is what the
-        construction of the lead feed-forward needs, to avoid a circle).
+        Every block is the transfer function its own model gives (the stage's, the motion
+        controller's, the PIDF's, the estimators' and feed-forwards'), so the analysis and the
+        simulator read one set of models.
+
+        Parameters
+        ----------
+        config
+            The configuration.
+        with_compensators
+            Also build the blocks of every compensating mode (the paper's DOB among them);
+            without, only ``force+dob`` can be analysed.
+
+        Returns
+        -------
+        LoopModels
+            The models.
         """
-        s = ct.tf("s")
-        stage = config.stage
-        pole = stage.pole_rad_s + stage.gain_mm_per_v_s2 * stage.viscous_v_s_per_mm
-        gains = motion_gains(config)
-        tau = config.motion_controller.derivative_filter_s
-        derivative = gains.kd * s / (tau * s + 1.0) if tau > 0.0 else gains.kd * s
         force = config.force_controller
-        tf = force.derivative_filter_s
-        force_derivative = (
-            force.kd_mm_s_per_n * s / (tf * s + 1.0) if tf > 0.0 else force.kd_mm_s_per_n * s
+        force_controller = PIDF(
+            kp=force.kp_mm_per_n,
+            ki=force.ki_mm_per_n_s,
+            kd=force.kd_mm_s_per_n,
+            tf=force.derivative_filter_s,
+            ts=config.simulation.control_period_s,
         )
         num, den = config.membrane.true_coefficients()
         q = QFilter(config.dob.natural_frequency_hz, config.dob.quality_factor)
         nominal = ct.tf(config.membrane.nominal_numerator, config.membrane.nominal_denominator)
         models = cls(
-            stage=ct.tf([stage.gain_mm_per_v_s2], [1.0, pole, 0.0]),
-            motion_controller=gains.kp + gains.ki / s + derivative,
-            force_controller=force.kp_mm_per_n + force.ki_mm_per_n_s / s + force_derivative,
+            stage=StageModel.from_config(config).transfer_function(),
+            motion_controller=MotionController.from_config(config).pid_transfer_function(),
+            force_controller=force_controller.transfer_function(),
             nominal_membrane=nominal,
             membrane=ct.tf(num, den),
             q_filter=q.transfer_function(),
@@ -101,8 +113,6 @@ class LoopModels:
         )
         if not with_compensators:
             return models
-        from headmotion.control.cascade import Cascade
-
         motion_loop = models.inner_closed_loop
         blocks = {}
         for mode in Mode:
@@ -145,7 +155,7 @@ class LoopModels:
     @property
     def inner_closed_loop(self) -> ct.TransferFunction:
         """G_m = C_m P_m / (1 + C_m P_m), eq. (2)."""
-        return ct.feedback(self.inner_open_loop, 1)
+        return closed_motion_loop(self.motion_controller, self.stage)
 
     @property
     def outer_open_loop(self) -> ct.TransferFunction:

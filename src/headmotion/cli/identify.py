@@ -295,7 +295,7 @@ def stage_run(
     from headmotion.config import load_config
     from headmotion.experiments.excitation import read_command_csv, stage_open_loop_log
     from headmotion.io import check_timeseries_path, write_timeseries
-    from headmotion.sim.kernel import REC_POSITION, RECORD_COLUMNS
+    from headmotion.sim.kernel import RECORD, RECORD_COLUMNS
 
     check_timeseries_path(out)
     if seed is not None and seed < 0:
@@ -306,7 +306,7 @@ def stage_run(
         settings, times, values, seed, f"command file {command}", friction=friction
     )
     write_timeseries(out, RECORD_COLUMNS, record)
-    excursion = float(np.ptp(record[:, REC_POSITION]))
+    excursion = float(np.ptp(record[:, RECORD.x_mm]))
     if json_output:
         typer.echo(
             json.dumps(

@@ -158,9 +158,9 @@ def sweep(
     json_output: JsonOption = False,
 ) -> None:
     """Run a population sweep: every scenario of SPEC, one Parquet row each, and a summary."""
-    from headmotion.sweep.report import write_figures, write_summary
+    from headmotion.report.sweep import write_figures, write_summary
+    from headmotion.sweep.check import load_spec
     from headmotion.sweep.run import SweepFailed, check_out_dir, run_sweep
-    from headmotion.sweep.spec import load_spec
 
     n_workers = _workers(workers)
     size = _chunk_size(chunk_size)

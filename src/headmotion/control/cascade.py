@@ -16,7 +16,8 @@ Every sample:
 
 :func:`cascade_step` is the one per-sample function used by the simulator and the runtime. The
 blocks are addressed by offsets into one parameter and one state vector rather than by array
-views, so a sample does no reference counting.
+views, so a sample does no reference counting; the cascade itself takes base offsets, so the
+device controller can nest it in its own vectors.
 """
 
 from __future__ import annotations
@@ -48,8 +49,9 @@ from headmotion.control.motion import MotionController
 from headmotion.control.pid import PIDF
 from headmotion.layout import packed, span
 from headmotion.lti import (
-    DF_PARAMS,
     MAX_ORDER,
+    N_FILTER_PARAMS,
+    N_FILTER_STATE,
     DigitalFilter,
     StateSpace,
     filter_dc_gain,
@@ -98,6 +100,14 @@ MODE_LABELS = {
 }
 PAPER_MODES = (Mode.NONE, Mode.FORCE, Mode.FORCE_DOB)
 """The modes of the paper; the others are ours (docs/compensators.md)."""
+LEAD_MODES = (Mode.FORCE_DOB3_LEAD, Mode.FORCE_KALMAN, Mode.FORCE_LEARNING)
+"""The modes whose feed-forward H is the inverse of the motion loop."""
+
+POSITION_ONLY = int(Mode.NONE)
+"""``mode`` of :func:`cascade_step` without force control: the stage holds its reference."""
+FIRST_COMPENSATING = int(Mode.FORCE_DOB)
+"""``mode`` from which on :func:`cascade_step` feeds the head-motion estimate forward (as
+:attr:`Mode.compensates` says)."""
 
 
 class CascadeParams(NamedTuple):
@@ -109,7 +119,7 @@ class CascadeParams(NamedTuple):
     motion: int = motion.N_PARAMS
     force: int = pid.N_PARAMS
     dob: int = dob.N_PARAMS  # the head-motion estimator: E_x and E_F (the DOB's Q and Q/P_fn)
-    feedforward: int = DF_PARAMS  # H, on the estimate
+    feedforward: int = N_FILTER_PARAMS  # H, on the estimate
     learning: int = learning.N_PARAMS  # the adaptive canceller (enabled in force+dob3+lead+afc)
     # the filters' states settled at a unit constant input (E_x, E_F, H), for a re-settle at
     # the touch; all zero in the paper's modes, which do not re-settle
@@ -139,7 +149,7 @@ class CascadeState(NamedTuple):
     since_regain: int = 1  # 0..1, how far the estimate has settled since contact came back
     force: int = pid.N_STATE
     dob: int = dob.N_STATE
-    feedforward: int = MAX_ORDER
+    feedforward: int = N_FILTER_STATE
     learning: int = learning.N_STATE
 
 
@@ -148,7 +158,20 @@ STATE, N_STATE = packed(CascadeState)
 
 
 def estimator_for(config: Config, mode: Mode) -> DisturbanceObserver | LinearEstimator:
-    """The head-motion estimator of ``mode`` (the paper's DOB for the paper's modes)."""
+    """The head-motion estimator of ``mode`` (the paper's DOB for the paper's modes).
+
+    Parameters
+    ----------
+    config
+        The configuration.
+    mode
+        The compensation mode.
+
+    Returns
+    -------
+    DisturbanceObserver or LinearEstimator
+        The estimator ``d_hat = E_x x - E_F F``.
+    """
     if mode in (Mode.FORCE_DOB3, Mode.FORCE_DOB3_LEAD, Mode.FORCE_LEARNING):
         return q_estimator(config, binomial_q(config.compensators.binomial_frequency_hz))
     if mode == Mode.FORCE_KALMAN:
@@ -161,14 +184,26 @@ def feedforward_for(
 ) -> Rational:
     """H(s) of ``mode``: the inverse of the motion loop G_m for the lead modes, else 1.
 
-    ``motion_loop`` is G_m if the caller has it (the loop analysis), else it is built here.
+    Parameters
+    ----------
+    config
+        The configuration.
+    mode
+        The compensation mode.
+    motion_loop
+        G_m, if the caller has it (the loop analysis); else it is built here, by
+        :func:`~headmotion.control.motion.motion_loop`, from the stage's and the motion
+        controller's own transfer functions.
+
+    Returns
+    -------
+    Rational
+        H(s) as (numerator, denominator) coefficients.
     """
-    if mode not in (Mode.FORCE_DOB3_LEAD, Mode.FORCE_KALMAN, Mode.FORCE_LEARNING):
+    if mode not in LEAD_MODES:
         return IDENTITY
     if motion_loop is None:
-        from headmotion.analysis.loops import LoopModels  # the one construction of G_m
-
-        motion_loop = LoopModels.from_config(config, with_compensators=False).inner_closed_loop
+        motion_loop = motion.motion_loop(config)
     return motion_inverse(motion_loop, config.compensators.lead_rolloff_hz)
 
 
@@ -195,8 +230,22 @@ class Cascade:
         mode: Mode = Mode.FORCE_DOB,
         motion_loop: ct.TransferFunction | None = None,
     ) -> Cascade:
-        """The cascade of ``config`` with the estimator and feed-forward of ``mode``
-        (``motion_loop``: G_m, when the caller has built it)."""
+        """The cascade of ``config`` with the estimator and feed-forward of ``mode``.
+
+        Parameters
+        ----------
+        config
+            The configuration.
+        mode
+            The compensation mode.
+        motion_loop
+            G_m, when the caller has built it.
+
+        Returns
+        -------
+        Cascade
+            The controller's blocks.
+        """
         force = config.force_controller
         return cls(
             motion_controller=MotionController.from_config(config),
@@ -224,7 +273,13 @@ class Cascade:
         )
 
     def feedforward_filter(self) -> DigitalFilter:
-        """H at the control rate (Tustin, as the estimator)."""
+        """H at the control rate (Tustin, as the estimator).
+
+        Returns
+        -------
+        DigitalFilter
+            The discrete H.
+        """
         if self.feedforward == IDENTITY:
             return DigitalFilter(np.ones(1), np.ones(1))
         ts = self.force_controller.ts
@@ -235,7 +290,13 @@ class Cascade:
         )
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector read by :func:`cascade_step`."""
+        """The packed parameter vector read by :func:`cascade_step`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`CascadeParams`.
+        """
         p = np.zeros(N_PARAMS)
         p[PARAMS.desired_force] = self.desired_force
         p[PARAMS.contact_threshold] = self.contact_threshold
@@ -259,8 +320,20 @@ class Cascade:
         return p
 
     def initial_state(self, mode: Mode, position: float, force: float) -> NDArray[np.float64]:
-        """The controller in equilibrium with the stage at rest at ``position`` (mm) reading
-        ``force`` (N), the force error zero and the estimator settled.
+        """The controller in equilibrium with the stage at rest, the force error zero and the
+        estimator settled.
+
+        Parameters
+        ----------
+        mode
+            The mode the state is for (the feed-forward is settled only in a compensating one).
+        position, force
+            The encoder (mm) and force (N) readings at rest.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`CascadeState`.
         """
         state = np.zeros(N_STATE)
         estimate = self.observer.steady_estimate(position, force)
@@ -305,7 +378,18 @@ class CascadeController:
         self.state = cascade.initial_state(mode, position, force)
 
     def step(self, position: float, force: float) -> float:
-        """One sample from the encoder (mm) and force (N) readings: the stage command in V."""
+        """One sample from the readings: the stage command.
+
+        Parameters
+        ----------
+        position, force
+            The encoder (mm) and force (N) readings.
+
+        Returns
+        -------
+        float
+            The command, V.
+        """
         return float(cascade_step(self.params, self.state, position, force, self.mode))
 
     @property
@@ -321,147 +405,232 @@ class CascadeController:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def cascade_step(
-    p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float, mode: int
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    position: float,
+    force: float,
+    mode: int,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
     """One controller sample from the encoder and force readings: the stage command in V.
 
-    The disturbance estimate and the position reference are left in ``state`` for logging.
+    Parameters
+    ----------
+    p, state
+        Vectors holding the cascade's parameters (:class:`CascadeParams`) and state
+        (:class:`CascadeState`); ``state`` is advanced in place, and the disturbance estimate
+        and the position reference are left in it for logging.
+    position, force
+        The encoder (mm) and force (N) readings.
+    mode
+        The compensation mode (:class:`Mode`, as an int).
+    p_at, s_at
+        Where the cascade lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The command, V.
     """
-    estimate = dob.dob_step(p, state, position, force, PARAMS.dob, STATE.dob)
+    P, S = PARAMS, STATE
+    compensating = mode >= FIRST_COMPENSATING
+    force_integral = s_at + S.force + pid.STATE.integral
+    force_ki = p_at + P.force + pid.PARAMS.ki
+    estimate = dob.dob_step(p, state, position, force, p_at + P.dob, s_at + S.dob)
     # Out of contact the force says nothing about the head: the estimate then follows the
     # stage (F = 0), and feeding it forward would close a loop of gain ~1 around the stage.
     # Our modes hold the last estimate in contact instead, and move it toward the membrane at
     # a bounded speed until the force is back: a seek at a known speed, not a chase.
-    threshold = p[PARAMS.contact_threshold]
-    lost = mode >= 2 and threshold > 0.0 and not force >= threshold
-    regained = not lost and state[STATE.contact_lost] != 0.0
-    state[STATE.contact_lost] = 1.0 if lost else 0.0
+    threshold = p[p_at + P.contact_threshold]
+    lost = compensating and threshold > 0.0 and not force >= threshold
+    regained = not lost and state[s_at + S.contact_lost] != 0.0
+    state[s_at + S.contact_lost] = 1.0 if lost else 0.0
     if not lost:
-        state[STATE.held_estimate] = estimate
+        state[s_at + S.held_estimate] = estimate
     else:
-        state[STATE.held_estimate] += p[PARAMS.seek_step]
-    previous_feedforward = state[STATE.feedforward_output]
+        state[s_at + S.held_estimate] += p[p_at + P.seek_step]
+    previous_feedforward = state[s_at + S.feedforward_output]
     # the feed-forward and the canceller run in every mode, so a switch finds them settled
     feedforward = filter_step(
-        p, state, state[STATE.held_estimate], PARAMS.feedforward, STATE.feedforward
+        p, state, state[s_at + S.held_estimate], p_at + P.feedforward, s_at + S.feedforward
     )
-    error = state[STATE.force_setpoint] - force
+    error = state[s_at + S.force_setpoint] - force
     if regained:
         # bumpless: the force integral takes the step between the held and the live estimate
-        at = STATE.force + pid.INTEGRAL
-        state[at] -= (feedforward - previous_feedforward) / p[PARAMS.force + pid.KI]
-        state[STATE.since_regain] = 0.0
-    elif state[STATE.since_regain] < 1.0:
-        state[STATE.since_regain] = min(1.0, state[STATE.since_regain] + p[PARAMS.blend_step])
+        state[force_integral] -= (feedforward - previous_feedforward) / p[force_ki]
+        state[s_at + S.since_regain] = 0.0
+    elif state[s_at + S.since_regain] < 1.0:
+        state[s_at + S.since_regain] = min(
+            1.0, state[s_at + S.since_regain] + p[p_at + P.blend_step]
+        )
     # the canceller learns only from a force error it can act on: compensating, in contact
-    learning_error = error if mode >= 2 and not lost else math.nan
-    learned = learning.afc_step(p, state, estimate, learning_error, PARAMS.learning, STATE.learning)
-    if mode == 0:
-        reference = state[STATE.hold_position]
+    learning_error = error if compensating and not lost else math.nan
+    learned = learning.afc_step(
+        p, state, estimate, learning_error, p_at + P.learning, s_at + S.learning
+    )
+    if mode == POSITION_ONLY:
+        reference = state[s_at + S.hold_position]
     else:
-        offset = state[STATE.reference_offset]
-        if mode >= 2:
-            if state[STATE.blend] >= 1.0:
+        offset = state[s_at + S.reference_offset]
+        if compensating:
+            if state[s_at + S.blend] >= 1.0:
                 offset += feedforward + learned
             else:  # fading in after the touch (our modes)
-                engaged = state[STATE.engaged_feedforward]
-                offset += engaged + state[STATE.blend] * (feedforward - engaged) + learned
-                state[STATE.blend] = min(1.0, state[STATE.blend] + p[PARAMS.blend_step])
-        integral = state[STATE.force + pid.INTEGRAL]
-        reference = pid.pid_step(p, state, error, offset, PARAMS.force, STATE.force)
-        floor = p[PARAMS.indentation_floor]
-        if mode >= 2 and floor > 0.0 and not lost and state[STATE.since_regain] >= 1.0:
+                engaged = state[s_at + S.engaged_feedforward]
+                offset += engaged + state[s_at + S.blend] * (feedforward - engaged) + learned
+                state[s_at + S.blend] = min(1.0, state[s_at + S.blend] + p[p_at + P.blend_step])
+        integral = state[force_integral]
+        reference = pid.pid_step(p, state, error, offset, p_at + P.force, s_at + S.force)
+        floor = p[p_at + P.indentation_floor]
+        if compensating and floor > 0.0 and not lost and state[s_at + S.since_regain] >= 1.0:
             # never withdraw past the estimated membrane (the whole feed-forward, not its
             # faded-in share): the force falls as fast as the viscoelastic membrane relaxes,
             # not by a separation. Not for engage_s after a lost contact came back: the
             # estimate then still lags a membrane that is moving, and a floor on it would
             # press the stage into the membrane.
-            membrane = state[STATE.reference_offset] + feedforward + learned
+            membrane = state[s_at + S.reference_offset] + feedforward + learned
             reference, kept = pid.limit_with_antiwindup(
                 reference,
-                p[PARAMS.force + pid.KI],
+                p[force_ki],
                 integral,
-                state[STATE.force + pid.INTEGRAL],
+                state[force_integral],
                 membrane + floor,
                 math.inf,
             )
-            state[STATE.force + pid.INTEGRAL] = kept
-    command = motion.motion_step(p, state, reference, position, PARAMS.motion, STATE.motion)
-    state[STATE.disturbance_estimate] = estimate
-    state[STATE.feedforward_output] = feedforward
-    state[STATE.learned_output] = learned
-    state[STATE.position_reference] = reference
+            state[force_integral] = kept
+    command = motion.motion_step(p, state, reference, position, p_at + P.motion, s_at + S.motion)
+    state[s_at + S.disturbance_estimate] = estimate
+    state[s_at + S.feedforward_output] = feedforward
+    state[s_at + S.learned_output] = learned
+    state[s_at + S.position_reference] = reference
     return command
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def settle_estimator(
-    p: NDArray[np.float64], state: NDArray[np.float64], position: float, force: float
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    position: float,
+    force: float,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
-    """Put the estimator and the feed-forward filter in equilibrium with constant ``position``
-    and ``force``; returns the settled estimate ``E_x(0) x - E_F(0) F``."""
+    """Put the estimator and the feed-forward filter in equilibrium with constant readings.
+
+    Parameters
+    ----------
+    p, state
+        The cascade's vectors (:class:`CascadeParams`, :class:`CascadeState`); ``state`` is
+        written.
+    position, force
+        The constant encoder (mm) and force (N) readings.
+    p_at, s_at
+        Where the cascade lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The settled estimate ``E_x(0) x - E_F(0) F``, mm.
+    """
+    P, S = PARAMS, STATE
+    q_filter = s_at + S.dob + dob.STATE.q_filter
+    q_inverse = s_at + S.dob + dob.STATE.q_inverse
     for i in range(MAX_ORDER):
-        state[STATE.dob + dob.Q_FILTER_STATE + i] = p[PARAMS.settle_position + i] * position
-        state[STATE.dob + dob.Q_INVERSE_STATE + i] = p[PARAMS.settle_force + i] * force
+        state[q_filter + i] = p[p_at + P.settle_position + i] * position
+        state[q_inverse + i] = p[p_at + P.settle_force + i] * force
     estimate = (
-        filter_dc_gain(p, PARAMS.dob + dob.Q_FILTER) * position
-        - filter_dc_gain(p, PARAMS.dob + dob.Q_INVERSE) * force
+        filter_dc_gain(p, p_at + P.dob + dob.PARAMS.q_filter) * position
+        - filter_dc_gain(p, p_at + P.dob + dob.PARAMS.q_inverse) * force
     )
     for i in range(MAX_ORDER):
-        state[STATE.feedforward + i] = p[PARAMS.settle_feedforward + i] * estimate
+        state[s_at + S.feedforward + i] = p[p_at + P.settle_feedforward + i] * estimate
     return estimate
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def engage_force_control(
-    p: NDArray[np.float64], state: NDArray[np.float64], force: float, mode: int
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    force: float,
+    mode: int,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> None:
-    """Switch from mode none to a force mode without a bump in x_ref.
+    """Switch from position control to a force mode without a bump in x_ref.
 
     The force controller's integral is set so that, for the current force error, its output
     equals the position reference the stage is following now; its derivative starts at rest.
+
+    Parameters
+    ----------
+    p, state
+        The cascade's vectors (:class:`CascadeParams`, :class:`CascadeState`); ``state`` is
+        written.
+    force
+        The force reading, N.
+    mode
+        The force mode engaged (:class:`Mode`, as an int).
+    p_at, s_at
+        Where the cascade lies inside larger parameter and state vectors.
     """
-    if p[PARAMS.resettle] != 0.0:
+    P, S = PARAMS, STATE
+    if p[p_at + P.resettle] != 0.0:
         # our modes start from an estimator settled on the contact as it is now, so the
         # approach's history (a moving stage, no force) leaves no transient in the estimate
-        position = state[STATE.motion + motion.PREV_POSITION]
-        estimate = settle_estimator(p, state, position, force)
-        state[STATE.disturbance_estimate] = estimate
-        state[STATE.held_estimate] = estimate
-        state[STATE.feedforward_output] = estimate
+        position = state[s_at + S.motion + motion.STATE.previous_position]
+        estimate = settle_estimator(p, state, position, force, p_at, s_at)
+        state[s_at + S.disturbance_estimate] = estimate
+        state[s_at + S.held_estimate] = estimate
+        state[s_at + S.feedforward_output] = estimate
         # and fade the feed-forward in: the touch's transient is the force loop's alone
-        state[STATE.engaged_feedforward] = estimate
-        state[STATE.blend] = 0.0
-        state[STATE.since_regain] = 1.0  # a touch is not a regain: the estimate is settled
-    feedforward = state[STATE.reference_offset]
-    if mode >= 2:
-        feedforward += state[STATE.feedforward_output] + state[STATE.learned_output]
-    error = state[STATE.force_setpoint] - force
-    at = STATE.force
-    ki = p[PARAMS.force + pid.KI]
-    proportional = p[PARAMS.force + pid.KP] * error
-    state[at + pid.INTEGRAL] = (state[STATE.position_reference] - feedforward - proportional) / ki
-    state[at + pid.DERIVATIVE] = 0.0
-    state[at + pid.PREV_ERROR] = error
+        state[s_at + S.engaged_feedforward] = estimate
+        state[s_at + S.blend] = 0.0
+        state[s_at + S.since_regain] = 1.0  # a touch is not a regain: the estimate is settled
+    feedforward = state[s_at + S.reference_offset]
+    if mode >= FIRST_COMPENSATING:
+        feedforward += state[s_at + S.feedforward_output] + state[s_at + S.learned_output]
+    error = state[s_at + S.force_setpoint] - force
+    at = s_at + S.force
+    ki = p[p_at + P.force + pid.PARAMS.ki]
+    proportional = p[p_at + P.force + pid.PARAMS.kp] * error
+    state[at + pid.STATE.integral] = (
+        state[s_at + S.position_reference] - feedforward - proportional
+    ) / ki
+    state[at + pid.STATE.derivative] = 0.0
+    state[at + pid.STATE.previous_error] = error
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def engage_position_control(
-    p: NDArray[np.float64],
     state: NDArray[np.float64],
     reference: float,
     position: float,
     rebase: bool,
+    s_at: int = 0,
 ) -> None:
-    """Switch to mode none, tracking ``reference`` from now on, without a derivative kick.
+    """Switch to position control, tracking ``reference`` from now on, without a derivative
+    kick.
 
-    With ``rebase`` (the encoder reading jumped), the motion controller's velocity estimate
-    also restarts from ``position``, so the jump is not taken for a motion.
+    Parameters
+    ----------
+    state
+        The cascade's state (:class:`CascadeState`), written.
+    reference
+        The position reference to track, mm.
+    position
+        The encoder reading, mm.
+    rebase
+        Whether the encoder reading jumped: the motion controller's velocity estimate then
+        also restarts from ``position``, so the jump is not taken for a motion.
+    s_at
+        Where the cascade lies inside a larger state vector.
     """
-    state[STATE.hold_position] = reference
-    at = STATE.motion
-    state[at + motion.PREV_ERROR] = reference - position
-    state[at + motion.RATE] = 0.0
+    M = motion.STATE
+    state[s_at + STATE.hold_position] = reference
+    at = s_at + STATE.motion
+    state[at + M.previous_error] = reference - position
+    state[at + M.rate] = 0.0
     if rebase:
-        state[at + motion.PREV_POSITION] = position
-        state[at + motion.VELOCITY] = 0.0
+        state[at + M.previous_position] = position
+        state[at + M.velocity] = 0.0

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import control as ct
 import numpy as np
@@ -20,17 +21,33 @@ from numba import njit
 from numpy.typing import NDArray
 
 from headmotion.config import Config
-from headmotion.lti import DF_PARAMS, MAX_ORDER, DigitalFilter, Method, StateSpace, filter_step
+from headmotion.layout import packed
+from headmotion.lti import (
+    N_FILTER_PARAMS,
+    N_FILTER_STATE,
+    DigitalFilter,
+    Method,
+    StateSpace,
+    filter_step,
+)
 
-# parameter layout
-Q_FILTER = 0
-Q_INVERSE = DF_PARAMS
-N_PARAMS = 2 * DF_PARAMS
 
-# state layout
-Q_FILTER_STATE = 0
-Q_INVERSE_STATE = MAX_ORDER
-N_STATE = 2 * MAX_ORDER
+class DobParams(NamedTuple):
+    """Parameter layout: field sizes (see :mod:`headmotion.layout`)."""
+
+    q_filter: int = N_FILTER_PARAMS  # Q, on the position
+    q_inverse: int = N_FILTER_PARAMS  # Q P_fn^-1, on the force
+
+
+class DobState(NamedTuple):
+    """State layout: field sizes."""
+
+    q_filter: int = N_FILTER_STATE
+    q_inverse: int = N_FILTER_STATE
+
+
+PARAMS, N_PARAMS = packed(DobParams)
+STATE, N_STATE = packed(DobState)
 
 
 @dataclass(frozen=True)
@@ -175,9 +192,24 @@ def dob_step(
 ) -> float:
     """One sample of the DOB: ``Q x - Q P_fn^-1 F`` in mm.
 
-    ``p_at`` and ``s_at`` locate the block in larger parameter and state vectors (the cascade's);
-    offsets instead of array views keep the per-sample path free of reference counting.
+    Parameters
+    ----------
+    p, state
+        Vectors holding the block's parameters (:class:`DobParams`) and state
+        (:class:`DobState`); ``state`` is advanced in place.
+    position, force
+        The encoder (mm) and force (N) readings.
+    p_at, s_at
+        Where the block lies inside larger parameter and state vectors (the cascade's):
+        offsets instead of array views keep the per-sample path free of reference counting.
+
+    Returns
+    -------
+    float
+        The estimate d_hat, mm.
     """
-    filtered_position = filter_step(p, state, position, p_at + Q_FILTER, s_at + Q_FILTER_STATE)
-    filtered_force = filter_step(p, state, force, p_at + Q_INVERSE, s_at + Q_INVERSE_STATE)
+    filtered_position = filter_step(
+        p, state, position, p_at + PARAMS.q_filter, s_at + STATE.q_filter
+    )
+    filtered_force = filter_step(p, state, force, p_at + PARAMS.q_inverse, s_at + STATE.q_inverse)
     return filtered_position - filtered_force

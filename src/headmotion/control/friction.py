@@ -14,48 +14,83 @@ Adaptive sliding mode
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-# parameter layout
-FC_ENABLED = 0
-SIGMA = 1
-DELTA = 2
-INV_SIGN_BAND = 3  # 1 / velocity band of the smoothed sign
-SMC_ENABLED = 4
-RHO = 5
-BOUNDARY = 6
-K_MAX = 7
-PROJ_WIDTH = 8
-W_INTEGRAL = 9  # sliding weights P B for [int e, e, e']
-W_ERROR = 10
-W_RATE = 11
-TS = 12
-INV_BOUNDARY = 13  # 1 / boundary layer
-N_PARAMS = 14
+from headmotion.layout import packed
 
-# state layout
-K_HAT = 0
-N_STATE = 1
+
+class FrictionParams(NamedTuple):
+    """Parameter layout: field sizes (see :mod:`headmotion.layout`)."""
+
+    coulomb_enabled: int = 1
+    sigma: int = 1  # V
+    delta: int = 1  # V
+    inverse_sign_band: int = 1  # 1 / velocity band of the smoothed sign, s/mm
+    sliding_enabled: int = 1
+    rho: int = 1  # adaptation gain rho_1
+    boundary: int = 1  # boundary layer phi
+    k_max: int = 1  # V
+    projection_width: int = 1  # V
+    weight_integral: int = 1  # sliding weights P B for [int e, e, e']
+    weight_error: int = 1
+    weight_rate: int = 1
+    ts: int = 1  # s
+    inverse_boundary: int = 1  # 1 / boundary layer
+
+
+class FrictionState(NamedTuple):
+    """State layout: field sizes."""
+
+    k_hat: int = 1  # the adapted switching gain, V
+
+
+PARAMS, N_PARAMS = packed(FrictionParams)
+STATE, N_STATE = packed(FrictionState)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def saturate(value: float) -> float:
-    """``value`` clipped to [-1, 1]: the boundary-layer version of sign."""
+    """``value`` clipped to [-1, 1]: the boundary-layer version of sign.
+
+    Parameters
+    ----------
+    value
+        Any number.
+
+    Returns
+    -------
+    float
+        ``min(max(value, -1), 1)``.
+    """
     return min(max(value, -1.0), 1.0)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def coulomb_compensation(p: NDArray[np.float64], velocity: float, p_at: int = 0) -> float:
-    """The asymmetric Coulomb compensation for the estimated velocity (mm/s), in V.
+    """The asymmetric Coulomb compensation for the estimated velocity, in V.
 
-    ``p_at`` locates the block inside a larger parameter vector.
+    Parameters
+    ----------
+    p
+        A vector holding the block's parameters (:class:`FrictionParams`).
+    velocity
+        The estimated stage velocity, mm/s.
+    p_at
+        Where the block lies in ``p``.
+
+    Returns
+    -------
+    float
+        The compensation voltage (0 when disabled).
     """
-    if p[p_at + FC_ENABLED] == 0.0:
+    if p[p_at + PARAMS.coulomb_enabled] == 0.0:
         return 0.0
-    direction = saturate(velocity * p[p_at + INV_SIGN_BAND])
-    return p[p_at + SIGMA] * direction - p[p_at + DELTA] * abs(direction)
+    direction = saturate(velocity * p[p_at + PARAMS.inverse_sign_band])
+    return p[p_at + PARAMS.sigma] * direction - p[p_at + PARAMS.delta] * abs(direction)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -64,6 +99,20 @@ def smooth_projection(update: float, estimate: float, upper: float, width: float
 
     Inside the bounds the update passes unchanged. Past a bound, an update that pushes further
     out is scaled down linearly to zero across the band of ``width``.
+
+    Parameters
+    ----------
+    update
+        The unprojected rate of the estimate.
+    estimate
+        The estimate now.
+    upper, width
+        The upper bound and the width of the band past either bound.
+
+    Returns
+    -------
+    float
+        The projected update.
     """
     if estimate > upper and update > 0.0:
         return update * max(0.0, 1.0 - (estimate - upper) / width)
@@ -84,18 +133,40 @@ def sliding_mode_step(
 ) -> float:
     """The adaptive sliding-mode term for the error state ``E``, in V; adapts ``k_s``.
 
-    ``p_at`` and ``s_at`` locate the block inside larger parameter and state vectors.
+    Parameters
+    ----------
+    p, state
+        Vectors holding the block's parameters (:class:`FrictionParams`) and state
+        (:class:`FrictionState`); ``state`` is advanced in place.
+    integral, error, rate
+        The error state ``[int e, e, e']`` of the motion controller.
+    p_at, s_at
+        Where the block lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The switching term, V (0 when disabled).
     """
-    if p[p_at + SMC_ENABLED] == 0.0:
+    if p[p_at + PARAMS.sliding_enabled] == 0.0:
         return 0.0
-    s = p[p_at + W_INTEGRAL] * integral + p[p_at + W_ERROR] * error + p[p_at + W_RATE] * rate
-    k_hat = state[s_at + K_HAT]
-    output = k_hat * saturate(s * p[p_at + INV_BOUNDARY])
-    excess = abs(s) - p[p_at + BOUNDARY]
+    s = (
+        p[p_at + PARAMS.weight_integral] * integral
+        + p[p_at + PARAMS.weight_error] * error
+        + p[p_at + PARAMS.weight_rate] * rate
+    )
+    k_hat = state[s_at + STATE.k_hat]
+    output = k_hat * saturate(s * p[p_at + PARAMS.inverse_boundary])
+    excess = abs(s) - p[p_at + PARAMS.boundary]
     if excess > 0.0:
-        k_hat += p[p_at + TS] * smooth_projection(
-            p[p_at + RHO] * excess, k_hat, p[p_at + K_MAX], p[p_at + PROJ_WIDTH]
+        k_hat += p[p_at + PARAMS.ts] * smooth_projection(
+            p[p_at + PARAMS.rho] * excess,
+            k_hat,
+            p[p_at + PARAMS.k_max],
+            p[p_at + PARAMS.projection_width],
         )
         # a large discrete step could jump past the band the continuous law never leaves
-        state[s_at + K_HAT] = min(k_hat, p[p_at + K_MAX] + p[p_at + PROJ_WIDTH])
+        state[s_at + STATE.k_hat] = min(
+            k_hat, p[p_at + PARAMS.k_max] + p[p_at + PARAMS.projection_width]
+        )
     return output

@@ -20,32 +20,57 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import control as ct
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-# parameter layout
-KP = 0
-KI = 1
-KD = 2
-DERIV_A = 3
-DERIV_B = 4
-TS = 5
-OUT_MIN = 6
-OUT_MAX = 7
-N_PARAMS = 8
+from headmotion.layout import packed
 
-# state layout
-INTEGRAL = 0  # integral of the error (not multiplied by Ki)
-DERIVATIVE = 1  # filtered derivative term, already multiplied by Kd
-PREV_ERROR = 2
-N_STATE = 3
+
+class PidParams(NamedTuple):
+    """Parameter layout: field sizes (see :mod:`headmotion.layout`)."""
+
+    kp: int = 1
+    ki: int = 1
+    derivative_a: int = 1  # pole of the discrete derivative filter
+    derivative_b: int = 1  # its gain on the error difference (Kd folded in)
+    ts: int = 1  # s
+    out_min: int = 1
+    out_max: int = 1
+
+
+class PidState(NamedTuple):
+    """State layout: field sizes."""
+
+    integral: int = 1  # integral of the error (not multiplied by Ki)
+    derivative: int = 1  # filtered derivative term, already multiplied by Kd
+    previous_error: int = 1
+
+
+PARAMS, N_PARAMS = packed(PidParams)
+STATE, N_STATE = packed(PidState)
 
 
 def derivative_coefficients(kd: float, tf: float, ts: float) -> tuple[float, float]:
-    """Coefficients ``(a, b)`` of the discrete derivative ``y[k] = a y[k-1] + b (e[k]-e[k-1])``."""
+    """Coefficients ``(a, b)`` of the discrete derivative ``y[k] = a y[k-1] + b (e[k]-e[k-1])``.
+
+    Parameters
+    ----------
+    kd
+        Derivative gain.
+    tf
+        Filter time constant, s (0: a backward difference).
+    ts
+        Sample time, s.
+
+    Returns
+    -------
+    a, b
+        The pole and the gain of the difference equation.
+    """
     if tf > 0.0:
         return (2.0 * tf - ts) / (2.0 * tf + ts), 2.0 * kd / (2.0 * tf + ts)
     return 0.0, kd / ts
@@ -53,13 +78,43 @@ def derivative_coefficients(kd: float, tf: float, ts: float) -> tuple[float, flo
 
 @njit(cache=True, inline="always", error_model="numpy")
 def tustin_integral(integral: float, error: float, prev_error: float, ts: float) -> float:
-    """The trapezoidal update of the error integral."""
+    """The trapezoidal update of the error integral.
+
+    Parameters
+    ----------
+    integral
+        The integral so far.
+    error, prev_error
+        This sample's error and the previous one's.
+    ts
+        Sample time, s.
+
+    Returns
+    -------
+    float
+        The integral after this sample.
+    """
     return integral + 0.5 * ts * (error + prev_error)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def filtered_derivative(a: float, b: float, prev: float, error: float, prev_error: float) -> float:
-    """The discrete filtered derivative term."""
+    """The discrete filtered derivative term.
+
+    Parameters
+    ----------
+    a, b
+        Coefficients from :func:`derivative_coefficients`.
+    prev
+        The term's previous value.
+    error, prev_error
+        This sample's error and the previous one's.
+
+    Returns
+    -------
+    float
+        The term's new value.
+    """
     return a * prev + b * (error - prev_error)
 
 
@@ -74,7 +129,21 @@ def limit_with_antiwindup(
 ) -> tuple[float, float]:
     """Apply the output limits and hold the integral when it would wind further.
 
-    Returns the limited output and the integral to keep.
+    Parameters
+    ----------
+    output
+        The unlimited output.
+    ki
+        The integral gain.
+    integral_old, integral_new
+        The integral before and after this sample's update.
+    low, high
+        The output limits.
+
+    Returns
+    -------
+    output, integral
+        The limited output and the integral to keep.
     """
     growth = ki * (integral_new - integral_old)
     if output > high:
@@ -101,25 +170,45 @@ def pid_step(
 ) -> float:
     """One sample of the PID(F): returns the limited ``feedforward + C(z) error``.
 
-    ``p_at`` and ``s_at`` locate the block inside larger parameter and state vectors.
+    Parameters
+    ----------
+    p, state
+        Vectors holding the block's parameters (:class:`PidParams`) and state
+        (:class:`PidState`); ``state`` is advanced in place.
+    error
+        This sample's error.
+    feedforward
+        Added to the output before the limits.
+    p_at, s_at
+        Where the block lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The limited output.
     """
     integral = tustin_integral(
-        state[s_at + INTEGRAL], error, state[s_at + PREV_ERROR], p[p_at + TS]
+        state[s_at + STATE.integral], error, state[s_at + STATE.previous_error], p[p_at + PARAMS.ts]
     )
     derivative = filtered_derivative(
-        p[p_at + DERIV_A],
-        p[p_at + DERIV_B],
-        state[s_at + DERIVATIVE],
+        p[p_at + PARAMS.derivative_a],
+        p[p_at + PARAMS.derivative_b],
+        state[s_at + STATE.derivative],
         error,
-        state[s_at + PREV_ERROR],
+        state[s_at + STATE.previous_error],
     )
-    output = feedforward + p[p_at + KP] * error + p[p_at + KI] * integral + derivative
+    output = feedforward + p[p_at + PARAMS.kp] * error + p[p_at + PARAMS.ki] * integral + derivative
     output, integral = limit_with_antiwindup(
-        output, p[p_at + KI], state[s_at + INTEGRAL], integral, p[p_at + OUT_MIN], p[p_at + OUT_MAX]
+        output,
+        p[p_at + PARAMS.ki],
+        state[s_at + STATE.integral],
+        integral,
+        p[p_at + PARAMS.out_min],
+        p[p_at + PARAMS.out_max],
     )
-    state[s_at + INTEGRAL] = integral
-    state[s_at + DERIVATIVE] = derivative
-    state[s_at + PREV_ERROR] = error
+    state[s_at + STATE.integral] = integral
+    state[s_at + STATE.derivative] = derivative
+    state[s_at + STATE.previous_error] = error
     return output
 
 
@@ -155,19 +244,41 @@ class PIDF:
     out_max: float = math.inf
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector read by :func:`pid_step`."""
+        """The packed parameter vector read by :func:`pid_step`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`PidParams`.
+        """
         a, b = derivative_coefficients(self.kd, self.tf, self.ts)
-        return np.array([self.kp, self.ki, self.kd, a, b, self.ts, self.out_min, self.out_max])
+        p = np.zeros(N_PARAMS)
+        p[PARAMS.kp], p[PARAMS.ki] = self.kp, self.ki
+        p[PARAMS.derivative_a], p[PARAMS.derivative_b], p[PARAMS.ts] = a, b, self.ts
+        p[PARAMS.out_min], p[PARAMS.out_max] = self.out_min, self.out_max
+        return p
 
     def initial_state(self, output: float = 0.0, error: float = 0.0) -> NDArray[np.float64]:
         """A state in equilibrium: constant ``error`` and integral output ``output``.
 
         With a constant error the derivative is zero and the integral carries the output.
+
+        Parameters
+        ----------
+        output
+            The output the integral carries.
+        error
+            The constant error.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`PidState`.
         """
         state = np.zeros(N_STATE)
         if self.ki != 0.0:
-            state[INTEGRAL] = (output - self.kp * error) / self.ki
-        state[PREV_ERROR] = error
+            state[STATE.integral] = (output - self.kp * error) / self.ki
+        state[STATE.previous_error] = error
         return state
 
     @cached_property
@@ -176,11 +287,33 @@ class PIDF:
         return self.params()
 
     def step(self, state: NDArray[np.float64], error: float, feedforward: float = 0.0) -> float:
-        """One sample: returns the output and advances ``state`` in place."""
+        """One sample: returns the output and advances ``state`` in place.
+
+        Parameters
+        ----------
+        state
+            From :meth:`initial_state`.
+        error
+            This sample's error.
+        feedforward
+            Added to the output before the limits.
+
+        Returns
+        -------
+        float
+            The limited output.
+        """
         return float(pid_step(self.packed, state, error, feedforward))
 
     def transfer_function(self) -> ct.TransferFunction:
-        """The continuous controller C(s)."""
+        """The continuous controller C(s), as the loop analysis composes it.
+
+        Returns
+        -------
+        control.TransferFunction
+            ``Kp + Ki/s + Kd s/(Tf s + 1)``.
+        """
         s = ct.tf("s")
         derivative = self.kd * s / (self.tf * s + 1.0) if self.tf > 0.0 else self.kd * s
-        return ct.minreal(self.kp + self.ki / s + derivative, verbose=False)
+        transfer_function: ct.TransferFunction = self.kp + self.ki / s + derivative
+        return transfer_function

@@ -50,7 +50,6 @@ from headmotion.plant.stage import StageModel
 from headmotion.sim import kernel
 
 Array = NDArray[np.float64]
-Kind = Literal["chirp", "multisine"]
 Sweep = Literal["log", "linear"]
 Target = Literal["membrane", "stage"]
 
@@ -515,8 +514,8 @@ def _run_stage(
     true_x: Array,
     measured_x: Array,
 ) -> None:
-    x = state[stage.X]
-    v = state[stage.V]
+    x = state[stage.STATE.position]
+    v = state[stage.STATE.velocity]
     key = stream_key(seed)
     for k in range(commands.size):
         true_x[k] = x
@@ -603,10 +602,10 @@ def stage_open_loop_log(
             "lower the amplitude or raise the lowest frequency"
         )
     record = np.zeros((n, kernel.N_RECORD))
-    record[:, kernel.REC_TIME] = t
-    record[:, kernel.REC_POSITION] = measured_x
-    record[:, kernel.REC_COMMAND] = commands
-    record[:, kernel.REC_POSITION_REFERENCE] = measured_x
+    record[:, kernel.RECORD.t_s] = t
+    record[:, kernel.RECORD.x_mm] = measured_x
+    record[:, kernel.RECORD.u_v] = commands
+    record[:, kernel.RECORD.x_ref_mm] = measured_x
     return record
 
 

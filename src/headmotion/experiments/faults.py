@@ -32,14 +32,9 @@ import numpy as np
 from headmotion.config import FAULT_KINDS, Config
 from headmotion.control.cascade import Mode
 from headmotion.plant.faults import COUNT_KINDS, SIGNED_KINDS, Fault
-from headmotion.plant.head import HeadMotion, Multisine, parse_head_motion
-from headmotion.procedure import steps
-from headmotion.sim.procedure import (
-    ProcedureEvent,
-    ProcedureResult,
-    ProcedureScenario,
-    run_procedures,
-)
+from headmotion.plant.head import HeadMotion, parse_head_motion, with_phase
+from headmotion.procedure.outcome import state_spans
+from headmotion.sim.procedure import ProcedureScenario, run_procedures
 
 STEP_STATES = {
     "a": ("STANDOFF", "SELF_TEST_FORCE", "SELF_TEST_ENCODER"),
@@ -145,32 +140,6 @@ class CampaignResult:
         }
 
 
-def with_phase(motion: HeadMotion, phase_rad: float) -> HeadMotion:
-    """A sum of sines shifted by ``phase_rad`` (every tone); other motions as they are."""
-    if isinstance(motion, Multisine):
-        return Multisine(
-            motion.amplitudes_mm,
-            motion.frequencies_hz,
-            tuple(p + phase_rad for p in motion.phases_rad),
-            motion.offset_mm,
-        )
-    return motion
-
-
-def state_spans(result: ProcedureResult) -> dict[str, tuple[float, float]]:
-    """When each procedure state ran in a fault-free run: first entry to the next change."""
-    changes: list[ProcedureEvent] = []
-    for event in result.events:
-        if not changes or event.state != changes[-1].state:
-            changes.append(event)
-    times = [e.t_s for e in changes[1:]] + [result.duration_s]
-    spans: dict[str, tuple[float, float]] = {}
-    for event, end in zip(changes, times, strict=True):
-        if event.state in steps.STATE_NAMES and event.state not in spans and end > event.t_s:
-            spans[event.state] = (event.t_s, end)
-    return spans
-
-
 def fault_window(
     spans: dict[str, tuple[float, float]], kind: str, step: str
 ) -> tuple[float, float] | None:
@@ -245,7 +214,7 @@ def run_campaign(
     drawn: list[tuple[Fault, str]] = []
     for i in range(runs):
         kind = FAULT_KINDS[int(kinds[i])]
-        spans = state_spans(baseline[i])
+        spans = state_spans(baseline[i].events, baseline[i].duration_s)
         letters = [step for step in STEP_STATES if fault_window(spans, kind, step) is not None]
         step = letters[min(int(step_draws[i] * len(letters)), len(letters) - 1)]
         window = fault_window(spans, kind, step)
@@ -295,35 +264,3 @@ def run_campaign(
         mode=mode.label,
         seed=seed,
     )
-
-
-def startle_envelope(
-    config: Config,
-    amplitudes_mm: list[float],
-    rises_s: list[float],
-    mode: Mode = Mode.FORCE_DOB,
-    starts: int = 8,
-) -> dict[tuple[float, float], float]:
-    """The largest true force over startles toward the device of each size and rise time.
-
-    Each (amplitude, rise) cell runs ``starts`` procedures of the default head motion, the
-    startle starting at evenly spaced times while the tube is on the membrane (SETTLE to
-    INSERTION of a fault-free run), and keeps the largest true contact force.
-    """
-    motion = parse_head_motion(config.procedure.head_motion)
-    baseline = run_procedures(config, [ProcedureScenario.build(config, mode, motion)])[0]
-    spans = state_spans(baseline)
-    first = min(spans[s][0] for s in CONTACT_STATES if s in spans)
-    last = max(spans[s][1] for s in CONTACT_STATES if s in spans)
-    times = np.linspace(first, last, starts, endpoint=False)
-    cells = [(a, r) for a in amplitudes_mm for r in rises_s]
-    scenarios = [
-        ProcedureScenario.build(config, mode, motion, [Fault("startle", float(t), -a, r)])
-        for a, r in cells
-        for t in times
-    ]
-    results = run_procedures(config, scenarios)
-    return {
-        cell: max(r.max_true_force_n for r in results[i * starts : (i + 1) * starts])
-        for i, cell in enumerate(cells)
-    }

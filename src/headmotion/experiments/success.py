@@ -4,7 +4,7 @@ Cases: the paper's six sine head motions, sines beyond them (``BEYOND``), and th
 motion with a startle drawn while the tube is on the membrane. Each case runs ``runs``
 procedures per mode with a random phase of the head motion and its own noise seed (and, for
 the startle, its own draw as in the fault campaign). The success rate comes with a 95%
-Wilson interval (``scipy.stats.binomtest``).
+Wilson interval (:func:`headmotion.statistics.wilson`).
 """
 
 from __future__ import annotations
@@ -16,14 +16,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.stats import binomtest
 
 from headmotion.config import Config
 from headmotion.control.cascade import Mode
-from headmotion.experiments.faults import draw_fault, fault_window, state_spans, with_phase
+from headmotion.experiments.faults import draw_fault, fault_window
 from headmotion.plant.faults import Fault
-from headmotion.plant.head import HeadMotion, parse_head_motion, sine
+from headmotion.plant.head import HeadMotion, parse_head_motion, sine, with_phase
+from headmotion.procedure.outcome import state_spans
 from headmotion.sim.procedure import ProcedureScenario, run_procedures
+from headmotion.statistics import wilson
 
 BEYOND = ((0.3, 1.0), (0.3, 2.0), (0.4, 1.0), (0.5, 1.0), (0.5, 2.0))
 """Sines beyond the paper's range: (frequency Hz, amplitude mm)."""
@@ -77,14 +78,6 @@ def study_cases(config: Config) -> list[tuple[str, HeadMotion]]:
     return cases
 
 
-def wilson(successes: int, runs: int) -> tuple[float, float]:
-    """The 95% Wilson score interval of a success rate."""
-    if runs == 0:
-        return math.nan, math.nan
-    interval = binomtest(successes, runs).proportion_ci(confidence_level=0.95, method="wilson")
-    return float(interval.low), float(interval.high)
-
-
 def success_study(
     config: Config,
     runs: int,
@@ -113,7 +106,7 @@ def success_study(
                     ],
                 )
                 for i, result in enumerate(baseline):
-                    spans = state_spans(result)
+                    spans = state_spans(result.events, result.duration_s)
                     windows = [fault_window(spans, "startle", step) for step in ("b", "c", "d")]
                     present = [w for w in windows if w is not None]
                     if present:

@@ -19,6 +19,7 @@ with the matrices precomputed: the same result as stepping N times, at a fractio
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -26,20 +27,32 @@ from numpy.typing import NDArray
 
 from headmotion.config import MAX_PLANT_SUBSTEPS as MAX_SUBSTEPS
 from headmotion.config import Config
+from headmotion.layout import packed, span
 from headmotion.lti import MAX_ORDER, StateSpace
 
-# parameter layout
-ONE_SIDED = 0
-ORDER = 1
-SUBSTEPS = 2
-OUTPUT_D = 3
-OUTPUT_C = 4  # MAX_ORDER
-PERIOD_A = OUTPUT_C + MAX_ORDER  # Phi^N, MAX_ORDER x MAX_ORDER row-major
-LOAD_GAINS = PERIOD_A + MAX_ORDER * MAX_ORDER  # column j = Phi^(N-1-j) Gamma, row-major by state
-N_PARAMS = LOAD_GAINS + MAX_ORDER * MAX_SUBSTEPS
 
-# state layout
-N_STATE = 2 * MAX_ORDER  # the states, then scratch for the update
+class ContactParams(NamedTuple):
+    """Parameter layout: field sizes (see :mod:`headmotion.layout`)."""
+
+    one_sided: int = 1  # 1: the tube can push but not pull
+    order: int = 1  # states of the membrane model
+    substeps: int = 1  # plant sub-steps per control period
+    output_d: int = 1  # D of the sub-step model, N/mm
+    output_c: int = MAX_ORDER  # C
+    period_a: int = MAX_ORDER * MAX_ORDER  # Phi^N, row-major
+    load_gains: int = MAX_ORDER * MAX_SUBSTEPS  # column j = Phi^(N-1-j) Gamma, row-major by state
+
+
+class ContactState(NamedTuple):
+    """State layout: field sizes."""
+
+    membrane: int = MAX_ORDER  # the membrane model's states
+    scratch: int = MAX_ORDER  # the update's new states, before they are copied back
+    loads: int = MAX_SUBSTEPS  # in: the period's sub-step loads (indentations), mm
+
+
+PARAMS, N_PARAMS = packed(ContactParams)
+STATE, N_STATE = packed(ContactState)
 
 
 @dataclass(frozen=True)
@@ -66,7 +79,18 @@ class MembraneModel:
 
     @classmethod
     def from_config(cls, config: Config) -> MembraneModel:
-        """The true membrane of ``config`` (stiffness ratio and damping scale applied)."""
+        """The true membrane of ``config`` (stiffness ratio and damping scale applied).
+
+        Parameters
+        ----------
+        config
+            The configuration (``[membrane]`` and the plant sub-step).
+
+        Returns
+        -------
+        MembraneModel
+            The membrane.
+        """
         num, den = config.membrane.true_coefficients()
         return cls(
             tuple(num),
@@ -87,11 +111,29 @@ class MembraneModel:
         return self.numerator[-1] / self.denominator[-1]
 
     def discrete(self) -> StateSpace:
-        """P_f at the plant sub-step, zero-order hold on the load."""
+        """P_f at the plant sub-step, zero-order hold on the load.
+
+        Returns
+        -------
+        StateSpace
+            The discrete model.
+        """
         return self.continuous.discretize(self.substep_s, "zoh")
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector read by :func:`contact_force` and :func:`contact_period`."""
+        """The packed parameter vector read by :func:`contact_force` and :func:`contact_period`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`ContactParams`.
+
+        Raises
+        ------
+        ValueError
+            When the model has more than ``MAX_ORDER`` states or the period more than
+            ``MAX_PLANT_SUBSTEPS`` sub-steps.
+        """
         system = self.discrete()
         n, substeps = system.order, self.substeps
         if n > MAX_ORDER:
@@ -99,60 +141,121 @@ class MembraneModel:
         if substeps > MAX_SUBSTEPS:
             raise ValueError(f"{substeps} sub-steps exceed {MAX_SUBSTEPS}")
         p = np.zeros(N_PARAMS)
-        p[ONE_SIDED] = 1.0 if self.one_sided else 0.0
-        p[ORDER] = n
-        p[SUBSTEPS] = substeps
-        p[OUTPUT_D] = system.D
-        p[OUTPUT_C : OUTPUT_C + n] = system.C
+        p[PARAMS.one_sided] = 1.0 if self.one_sided else 0.0
+        p[PARAMS.order] = n
+        p[PARAMS.substeps] = substeps
+        p[PARAMS.output_d] = system.D
+        p[PARAMS.output_c : PARAMS.output_c + n] = system.C
         period = np.zeros((MAX_ORDER, MAX_ORDER))
         period[:n, :n] = np.linalg.matrix_power(system.A, substeps)
-        p[PERIOD_A:LOAD_GAINS] = period.reshape(-1)
+        p[span(ContactParams, "period_a")] = period.reshape(-1)
         gains = np.zeros((MAX_ORDER, MAX_SUBSTEPS))
         for j in range(substeps):
             gains[:n, j] = np.linalg.matrix_power(system.A, substeps - 1 - j) @ system.B
-        p[LOAD_GAINS:] = gains.reshape(-1)
+        p[span(ContactParams, "load_gains")] = gains.reshape(-1)
         return p
 
     def initial_state(self, indentation: float) -> NDArray[np.float64]:
-        """The membrane at rest under a constant ``indentation`` (mm)."""
+        """The membrane at rest under a constant indentation.
+
+        Parameters
+        ----------
+        indentation
+            ``x - d``, mm.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`ContactState`.
+        """
         state = np.zeros(N_STATE)
         system = self.discrete()
-        state[: system.order] = system.steady_state(indentation)
+        state[STATE.membrane : STATE.membrane + system.order] = system.steady_state(indentation)
         return state
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def membrane_load(p: NDArray[np.float64], indentation: float) -> float:
-    """The indentation that loads the membrane: only pushing counts with one-sided contact."""
-    return max(indentation, 0.0) if p[ONE_SIDED] != 0.0 else indentation
+def membrane_load(p: NDArray[np.float64], indentation: float, p_at: int = 0) -> float:
+    """The indentation that loads the membrane: only pushing counts with one-sided contact.
+
+    Parameters
+    ----------
+    p
+        A vector holding the membrane's parameters (:class:`ContactParams`).
+    indentation
+        ``x - d``, mm.
+    p_at
+        Where the membrane lies in ``p``.
+
+    Returns
+    -------
+    float
+        The load, mm.
+    """
+    return max(indentation, 0.0) if p[p_at + PARAMS.one_sided] != 0.0 else indentation
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def contact_force(p: NDArray[np.float64], state: NDArray[np.float64], indentation: float) -> float:
-    """The contact force for the current membrane state and indentation, in N."""
-    force = p[OUTPUT_D] * membrane_load(p, indentation)
-    for i in range(int(p[ORDER])):
-        force += p[OUTPUT_C + i] * state[i]
-    if p[ONE_SIDED] != 0.0 and (force < 0.0 or indentation <= 0.0):
+def contact_force(
+    p: NDArray[np.float64],
+    state: NDArray[np.float64],
+    indentation: float,
+    p_at: int = 0,
+    s_at: int = 0,
+) -> float:
+    """The contact force for the current membrane state and indentation.
+
+    Parameters
+    ----------
+    p, state
+        Vectors holding the membrane's parameters (:class:`ContactParams`) and state
+        (:class:`ContactState`).
+    indentation
+        ``x - d``, mm.
+    p_at, s_at
+        Where the membrane lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The force, N (0 once the tube has left a one-sided membrane).
+    """
+    force = p[p_at + PARAMS.output_d] * membrane_load(p, indentation, p_at)
+    for i in range(int(p[p_at + PARAMS.order])):
+        force += p[p_at + PARAMS.output_c + i] * state[s_at + STATE.membrane + i]
+    if p[p_at + PARAMS.one_sided] != 0.0 and (force < 0.0 or indentation <= 0.0):
         return 0.0
     return force
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def contact_period(
-    p: NDArray[np.float64], state: NDArray[np.float64], loads: NDArray[np.float64]
+    p: NDArray[np.float64], state: NDArray[np.float64], p_at: int = 0, s_at: int = 0
 ) -> None:
-    """Advance the membrane one control period, given each sub-step's load (in place)."""
-    n = int(p[ORDER])
-    substeps = int(p[SUBSTEPS])
+    """Advance the membrane one control period from the sub-step loads in its state.
+
+    Parameters
+    ----------
+    p, state
+        Vectors holding the membrane's parameters (:class:`ContactParams`) and state
+        (:class:`ContactState`, whose ``loads`` the caller has written); ``state`` is advanced
+        in place.
+    p_at, s_at
+        Where the membrane lies inside larger parameter and state vectors.
+    """
+    n = int(p[p_at + PARAMS.order])
+    substeps = int(p[p_at + PARAMS.substeps])
+    states = s_at + STATE.membrane
+    scratch = s_at + STATE.scratch
+    loads = s_at + STATE.loads
     for i in range(n):
         acc = 0.0
-        row = PERIOD_A + i * MAX_ORDER
+        row = p_at + PARAMS.period_a + i * MAX_ORDER
         for k in range(n):
-            acc += p[row + k] * state[k]
-        gains = LOAD_GAINS + i * MAX_SUBSTEPS
+            acc += p[row + k] * state[states + k]
+        gains = p_at + PARAMS.load_gains + i * MAX_SUBSTEPS
         for j in range(substeps):
-            acc += p[gains + j] * loads[j]
-        state[MAX_ORDER + i] = acc
+            acc += p[gains + j] * state[loads + j]
+        state[scratch + i] = acc
     for i in range(n):
-        state[i] = state[MAX_ORDER + i]
+        state[states + i] = state[scratch + i]

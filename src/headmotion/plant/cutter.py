@@ -28,8 +28,14 @@ class CutterParams(NamedTuple):
     high: int = 1  # mm
 
 
+class CutterState(NamedTuple):
+    """State layout: field sizes."""
+
+    position: int = 1  # the cutter tip from the tube tip, mm
+
+
 PARAMS, N_PARAMS = packed(CutterParams)
-N_STATE = 1  # the position, mm
+STATE, N_STATE = packed(CutterState)
 
 
 @dataclass(frozen=True)
@@ -43,14 +49,31 @@ class CutterModel:
 
     @classmethod
     def from_config(cls, config: Config) -> CutterModel:
-        """The CR mechanism of ``config``."""
+        """The CR mechanism of ``config``.
+
+        Parameters
+        ----------
+        config
+            The configuration (``[cutter]`` and the control period).
+
+        Returns
+        -------
+        CutterModel
+            The mechanism.
+        """
         cutter = config.cutter
         return cls(
             cutter.speed_mm_s, cutter.home_mm, cutter.out_mm, config.simulation.control_period_s
         )
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector read by :func:`cutter_step`."""
+        """The packed parameter vector read by :func:`cutter_step`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`CutterParams`.
+        """
         p = np.zeros(N_PARAMS)
         p[PARAMS.step] = self.speed_mm_s * self.control_period_s
         p[PARAMS.low] = self.low_mm
@@ -59,13 +82,32 @@ class CutterModel:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def cutter_step(p: NDArray[np.float64], s: NDArray[np.float64], target: float) -> float:
-    """Move one control period toward ``target`` (within the travel); returns the position."""
-    goal = min(max(target, p[PARAMS.low]), p[PARAMS.high])
-    position = s[0]
+def cutter_step(
+    p: NDArray[np.float64], s: NDArray[np.float64], target: float, p_at: int = 0, s_at: int = 0
+) -> float:
+    """Move one control period toward ``target``, within the travel.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the mechanism's parameters (:class:`CutterParams`) and state
+        (:class:`CutterState`); ``s`` is advanced in place.
+    target
+        The commanded position, mm.
+    p_at, s_at
+        Where the mechanism lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The position after the period, mm.
+    """
+    goal = min(max(target, p[p_at + PARAMS.low]), p[p_at + PARAMS.high])
+    position = s[s_at + STATE.position]
+    step = p[p_at + PARAMS.step]
     if position < goal:
-        position = min(position + p[PARAMS.step], goal)
+        position = min(position + step, goal)
     else:
-        position = max(position - p[PARAMS.step], goal)
-    s[0] = position
+        position = max(position - step, goal)
+    s[s_at + STATE.position] = position
     return position

@@ -62,10 +62,23 @@ class FaultSlot(NamedTuple):
 
 
 SLOT, SLOT_SIZE = packed(FaultSlot)
-COUNT = 0
-SLOTS = 1
-N_PARAMS = SLOTS + MAX_FAULTS * SLOT_SIZE
-N_STATE = MAX_FAULTS  # the frozen reading of a stuck fault
+
+
+class FaultParams(NamedTuple):
+    """Layout of the packed fault list: field sizes."""
+
+    in_use: int = 1  # slots in use
+    slots: int = MAX_FAULTS * SLOT_SIZE  # one FaultSlot each
+
+
+class FaultState(NamedTuple):
+    """State layout: field sizes."""
+
+    stuck: int = MAX_FAULTS  # per slot, the frozen reading of a stuck fault
+
+
+PARAMS, N_PARAMS = packed(FaultParams)
+STATE, N_STATE = packed(FaultState)
 
 
 @dataclass(frozen=True)
@@ -96,7 +109,18 @@ class Fault:
         return f"{label}:{self.rise_s:g}" if self.kind == "startle" else label
 
     def slot(self, control_period_s: float) -> NDArray[np.float64]:
-        """The packed slot of this fault."""
+        """The packed slot of this fault.
+
+        Parameters
+        ----------
+        control_period_s
+            The control period, s (the slot counts in control steps).
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`FaultSlot`.
+        """
         start = round(self.time_s / control_period_s)
         end: float
         if self.kind in COUNT_KINDS:
@@ -118,18 +142,50 @@ class Fault:
 
 
 def pack_faults(faults: list[Fault], control_period_s: float) -> NDArray[np.float64]:
-    """The packed fault list read by the per-sample functions."""
+    """The packed fault list read by the per-sample functions.
+
+    Parameters
+    ----------
+    faults
+        At most :data:`MAX_FAULTS` faults.
+    control_period_s
+        The control period, s.
+
+    Returns
+    -------
+    numpy.ndarray
+        :class:`FaultParams`.
+
+    Raises
+    ------
+    UserError
+        When there are more than :data:`MAX_FAULTS` faults.
+    """
     if len(faults) > MAX_FAULTS:
         raise UserError(f"--fault: {len(faults)} faults exceed the limit of {MAX_FAULTS}")
     p = np.zeros(N_PARAMS)
-    p[COUNT] = len(faults)
+    p[PARAMS.in_use] = len(faults)
     for i, fault in enumerate(faults):
-        p[SLOTS + i * SLOT_SIZE : SLOTS + (i + 1) * SLOT_SIZE] = fault.slot(control_period_s)
+        at = PARAMS.slots + i * SLOT_SIZE
+        p[at : at + SLOT_SIZE] = fault.slot(control_period_s)
     return p
 
 
 def default_magnitude(config: Config, kind: str) -> float:
-    """The middle of the kind's campaign range; a startle moves toward the device."""
+    """The middle of the kind's campaign range; a startle moves toward the device.
+
+    Parameters
+    ----------
+    config
+        The configuration (``[faults]``).
+    kind
+        One of :data:`~headmotion.config.FAULT_KINDS`.
+
+    Returns
+    -------
+    float
+        The magnitude in the kind's unit.
+    """
     low, high = config.faults.magnitude_range(kind)
     middle = 0.5 * (low + high)
     if kind in COUNT_KINDS:
@@ -139,6 +195,20 @@ def default_magnitude(config: Config, kind: str) -> float:
 
 def parse_fault(spec: str, config: Config, end_s: float | None = None) -> Fault:
     """Parse ``KIND@TIME_S[:MAGNITUDE]``, or ``startle@TIME_S[:MAGNITUDE[:RISE_S]]``.
+
+    Parameters
+    ----------
+    spec
+        The text, as ``--fault`` takes it.
+    config
+        The configuration (the default magnitudes and startle rise).
+    end_s
+        The end of the run, s, when known: a fault must start before it.
+
+    Returns
+    -------
+    Fault
+        The fault.
 
     Raises
     ------
@@ -191,24 +261,102 @@ def _number(spec: str, name: str, text: str) -> float:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def active(p: NDArray[np.float64], i: int, k: int) -> bool:
-    """Whether fault ``i`` is active at control step ``k``."""
-    at = SLOTS + i * SLOT_SIZE
+def slot_at(i: int, p_at: int = 0) -> int:
+    """Where fault slot ``i`` starts.
+
+    Parameters
+    ----------
+    i
+        The slot, ``0 <= i < MAX_FAULTS``.
+    p_at
+        Where the fault list lies in its parameter vector.
+
+    Returns
+    -------
+    int
+        The offset of the slot's :class:`FaultSlot`.
+    """
+    return p_at + PARAMS.slots + i * SLOT_SIZE
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def fault_count(p: NDArray[np.float64], p_at: int = 0) -> int:
+    """How many faults the packed list holds.
+
+    Parameters
+    ----------
+    p
+        A vector holding the fault list (:class:`FaultParams`).
+    p_at
+        Where it lies in ``p``.
+
+    Returns
+    -------
+    int
+        The number of slots in use.
+    """
+    return int(p[p_at + PARAMS.in_use])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def active(p: NDArray[np.float64], i: int, k: int, p_at: int = 0) -> bool:
+    """Whether fault ``i`` is active at control step ``k``.
+
+    Parameters
+    ----------
+    p
+        A vector holding the fault list (:class:`FaultParams`).
+    i
+        The slot.
+    k
+        The control step.
+    p_at
+        Where the fault list lies in ``p``.
+
+    Returns
+    -------
+    bool
+        ``start <= k < end``.
+    """
+    at = slot_at(i, p_at)
     return p[at + SLOT.start] <= k < p[at + SLOT.end]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def force_fault(
-    p: NDArray[np.float64], s: NDArray[np.float64], k: int, reading: float
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    k: int,
+    reading: float,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> tuple[float, bool]:
-    """The force reading as the faulty sensor reports it at step ``k``, and whether it arrived."""
+    """The force reading as the faulty sensor reports it at step ``k``, and whether it arrived.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the fault list (:class:`FaultParams`) and its state
+        (:class:`FaultState`, which a stuck fault writes).
+    k
+        The control step.
+    reading
+        The healthy sensor's reading, N.
+    p_at, s_at
+        Where the fault list and its state lie in ``p`` and ``s``.
+
+    Returns
+    -------
+    reading, valid
+        The reading as reported, and whether it arrived (False in a dropout).
+    """
     valid = True
-    for i in range(int(p[COUNT])):
-        at = SLOTS + i * SLOT_SIZE
+    for i in range(fault_count(p, p_at)):
+        at = slot_at(i, p_at)
         kind = int(p[at + SLOT.kind])
         if kind == FORCE_BIAS and k >= p[at + SLOT.start]:
             reading += p[at + SLOT.magnitude]
-        if not active(p, i, k):
+        if not active(p, i, k, p_at):
             continue
         if kind == NAN:
             reading = math.nan
@@ -218,49 +366,113 @@ def force_fault(
             reading += p[at + SLOT.magnitude]
         elif kind == STUCK:
             if k == p[at + SLOT.start]:
-                s[i] = reading
-            reading = s[i]
+                s[s_at + STATE.stuck + i] = reading
+            reading = s[s_at + STATE.stuck + i]
         elif kind == DROPOUT:
             valid = False
     return reading, valid
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def position_fault(p: NDArray[np.float64], k: int, reading: float) -> float:
-    """The encoder reading at step ``k`` with any jump applied."""
-    for i in range(int(p[COUNT])):
-        at = SLOTS + i * SLOT_SIZE
+def position_fault(p: NDArray[np.float64], k: int, reading: float, p_at: int = 0) -> float:
+    """The encoder reading at step ``k`` with any jump applied.
+
+    Parameters
+    ----------
+    p
+        A vector holding the fault list (:class:`FaultParams`).
+    k
+        The control step.
+    reading
+        The healthy encoder's reading, mm.
+    p_at
+        Where the fault list lies in ``p``.
+
+    Returns
+    -------
+    float
+        The reading as reported, mm.
+    """
+    for i in range(fault_count(p, p_at)):
+        at = slot_at(i, p_at)
         if int(p[at + SLOT.kind]) == ENCODER_JUMP and k >= p[at + SLOT.start]:
             reading += p[at + SLOT.magnitude]
     return reading
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def stage_stalled(p: NDArray[np.float64], k: int) -> bool:
-    """Whether the stage ignores its command at step ``k``."""
-    for i in range(int(p[COUNT])):
-        if int(p[SLOTS + i * SLOT_SIZE + SLOT.kind]) == STALL and active(p, i, k):
+def stage_stalled(p: NDArray[np.float64], k: int, p_at: int = 0) -> bool:
+    """Whether the stage ignores its command at step ``k``.
+
+    Parameters
+    ----------
+    p
+        A vector holding the fault list (:class:`FaultParams`).
+    k
+        The control step.
+    p_at
+        Where the fault list lies in ``p``.
+
+    Returns
+    -------
+    bool
+        True while a stall is active.
+    """
+    for i in range(fault_count(p, p_at)):
+        if int(p[slot_at(i, p_at) + SLOT.kind]) == STALL and active(p, i, k, p_at):
             return True
     return False
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def late_steps(p: NDArray[np.float64], k: int, period: float) -> int:
-    """How many control periods the controller's sample at step ``k`` is late (0: on time)."""
+def late_steps(p: NDArray[np.float64], k: int, period: float, p_at: int = 0) -> int:
+    """How many control periods the controller's sample at step ``k`` is late.
+
+    Parameters
+    ----------
+    p
+        A vector holding the fault list (:class:`FaultParams`).
+    k
+        The control step.
+    period
+        The control period, s.
+    p_at
+        Where the fault list lies in ``p``.
+
+    Returns
+    -------
+    int
+        0 when on time.
+    """
     late = 0
-    for i in range(int(p[COUNT])):
-        at = SLOTS + i * SLOT_SIZE
+    for i in range(fault_count(p, p_at)):
+        at = slot_at(i, p_at)
         if int(p[at + SLOT.kind]) == OVERRUN and k == p[at + SLOT.start]:
             late = max(late, int(p[at + SLOT.magnitude] * 0.001 / period + 0.5))
     return late
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def head_offset(p: NDArray[np.float64], t: float) -> float:
-    """Displacement of the head by startles at time ``t`` (s), mm: a raised-cosine step."""
+def head_offset(p: NDArray[np.float64], t: float, p_at: int = 0) -> float:
+    """Displacement of the head by startles at time ``t``: a raised-cosine step.
+
+    Parameters
+    ----------
+    p
+        A vector holding the fault list (:class:`FaultParams`).
+    t
+        Time, s.
+    p_at
+        Where the fault list lies in ``p``.
+
+    Returns
+    -------
+    float
+        The offset, mm.
+    """
     offset = 0.0
-    for i in range(int(p[COUNT])):
-        at = SLOTS + i * SLOT_SIZE
+    for i in range(fault_count(p, p_at)):
+        at = slot_at(i, p_at)
         if int(p[at + SLOT.kind]) == STARTLE:
             fraction = (t - p[at + SLOT.start_time]) / p[at + SLOT.rise]
             if fraction >= 1.0:

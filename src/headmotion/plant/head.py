@@ -6,8 +6,10 @@ Every source compiles to a *program* the simulation kernel evaluates at each pla
 * ``SAMPLES``: a record resampled to the control rate, linearly interpolated between samples
   and held at its last value past the end.
 
-A program is a fixed-length parameter vector plus a sample array (empty for sines), so
-scenarios with different head motions can share one compiled kernel and one batch.
+A program is a fixed-length parameter vector (:class:`HeadParams`) plus a sample array
+(a single zero for sines), so scenarios with different head motions can share one compiled
+kernel and one batch. The kernels step sines by rotating phasors (:class:`HeadState`) by the
+per-sub-step rotations the plant stores in the program (:func:`head_rotation`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -22,17 +25,36 @@ from numpy.typing import NDArray
 
 from headmotion.errors import UserError
 from headmotion.io import read_time_series_csv
+from headmotion.layout import packed
 
 SINES = 0
 SAMPLES = 1
 
 MAX_SINES = 32
-# parameter layout
-KIND = 0
-COUNT = 1  # number of sines, or number of samples
-OFFSET = 2  # sines: constant offset; samples: sample period
-TERMS = 3  # sines: (amplitude, angular frequency, phase) triples
-N_PARAMS = TERMS + 3 * MAX_SINES
+PHASORS = 2 * MAX_SINES
+"""Entries of the phasors (state) and of their rotations (parameters): ``(sin, cos)`` per
+sine."""
+
+
+class HeadParams(NamedTuple):
+    """Parameter layout of a head-motion program: field sizes (see :mod:`headmotion.layout`)."""
+
+    kind: int = 1  # SINES or SAMPLES
+    length: int = 1  # number of sines, or number of samples
+    offset: int = 1  # sines: the constant offset, mm
+    sample_period: int = 1  # samples: s
+    terms: int = 3 * MAX_SINES  # sines: (amplitude, angular frequency, phase) triples
+    rotation: int = PHASORS  # sines: (sin, cos)(w_i h) for the plant sub-step h
+
+
+class HeadState(NamedTuple):
+    """State layout: field sizes."""
+
+    phasor: int = PHASORS  # sines: (sin, cos) of every term at the last time stepped to
+
+
+PARAMS, N_PARAMS = packed(HeadParams)
+STATE, N_STATE = packed(HeadState)
 
 CSV_HEADER = ("time_s", "displacement_mm")
 
@@ -97,19 +119,56 @@ class Multisine(HeadMotion):
 
     def program(self, control_period_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         p = np.zeros(N_PARAMS)
-        p[KIND] = SINES
-        p[COUNT] = len(self.amplitudes_mm)
-        p[OFFSET] = self.offset_mm
+        p[PARAMS.kind] = SINES
+        p[PARAMS.length] = len(self.amplitudes_mm)
+        p[PARAMS.offset] = self.offset_mm
         for i, (a, f, phase) in enumerate(
             zip(self.amplitudes_mm, self.frequencies_hz, self.phases_rad, strict=True)
         ):
-            p[TERMS + 3 * i : TERMS + 3 * i + 3] = (a, 2.0 * math.pi * f, phase)
+            term = PARAMS.terms + 3 * i
+            p[term : term + 3] = (a, 2.0 * math.pi * f, phase)
         return p, np.zeros(1)
 
 
 def sine(frequency_hz: float, amplitude_mm: float, phase_rad: float = 0.0) -> Multisine:
-    """A single sine ``A sin(2 pi f t + phase)``, starting at d = 0 by default."""
+    """A single sine ``A sin(2 pi f t + phase)``, starting at d = 0 by default.
+
+    Parameters
+    ----------
+    frequency_hz, amplitude_mm, phase_rad
+        The sine's frequency (Hz), amplitude (mm) and phase (rad).
+
+    Returns
+    -------
+    Multisine
+        The motion.
+    """
     return Multisine((amplitude_mm,), (frequency_hz,), (phase_rad,))
+
+
+def with_phase(motion: HeadMotion, phase_rad: float) -> HeadMotion:
+    """A sum of sines shifted by ``phase_rad`` (every tone); other motions as they are.
+
+    Parameters
+    ----------
+    motion
+        A head motion.
+    phase_rad
+        The phase added to every tone, rad.
+
+    Returns
+    -------
+    HeadMotion
+        The shifted motion (``motion`` itself when it is not a sum of sines).
+    """
+    if isinstance(motion, Multisine):
+        return Multisine(
+            motion.amplitudes_mm,
+            motion.frequencies_hz,
+            tuple(p + phase_rad for p in motion.phases_rad),
+            motion.offset_mm,
+        )
+    return motion
 
 
 @dataclass(frozen=True)
@@ -140,9 +199,9 @@ class RecordedMotion(HeadMotion):
         n = math.floor(self.natural_duration_s / control_period_s + 1e-9) + 1
         samples = self.position(np.arange(n, dtype=np.float64) * control_period_s)
         p = np.zeros(N_PARAMS)
-        p[KIND] = SAMPLES
-        p[COUNT] = n
-        p[OFFSET] = control_period_s
+        p[PARAMS.kind] = SAMPLES
+        p[PARAMS.length] = n
+        p[PARAMS.sample_period] = control_period_s
         return p, samples
 
 
@@ -388,16 +447,36 @@ def parse_head_motion(spec: str) -> HeadMotion:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def head_position(p: NDArray[np.float64], samples: NDArray[np.float64], t: float) -> float:
-    """Evaluate a head-motion program at time ``t`` (s)."""
-    if p[KIND] == SINES:
-        d = p[OFFSET]
-        for i in range(int(p[COUNT])):
-            base = TERMS + 3 * i
+def head_position(
+    p: NDArray[np.float64], samples: NDArray[np.float64], t: float, p_at: int = 0
+) -> float:
+    """Evaluate a head-motion program at a time.
+
+    Parameters
+    ----------
+    p
+        A vector holding the program (:class:`HeadParams`).
+    samples
+        The program's samples (a single zero for sines).
+    t
+        Time, s.
+    p_at
+        Where the program lies in ``p``.
+
+    Returns
+    -------
+    float
+        d(t), mm.
+    """
+    P = PARAMS
+    if p[p_at + P.kind] == SINES:
+        d = p[p_at + P.offset]
+        for i in range(int(p[p_at + P.length])):
+            base = p_at + P.terms + 3 * i
             d += p[base] * math.sin(p[base + 1] * t + p[base + 2])
         return d
-    position = t / p[OFFSET]
-    last = int(p[COUNT]) - 1
+    position = t / p[p_at + P.sample_period]
+    last = int(p[p_at + P.length]) - 1
     if position >= last:
         return samples[last]
     if position <= 0.0:
@@ -407,37 +486,67 @@ def head_position(p: NDArray[np.float64], samples: NDArray[np.float64], t: float
     return samples[k] + frac * (samples[k + 1] - samples[k])
 
 
-PHASORS = 2 * MAX_SINES
-"""Length of the phasor and rotation arrays of :func:`head_start` and :func:`head_advance`."""
-
-
 @njit(cache=True, inline="always", error_model="numpy")
-def head_rotation(p: NDArray[np.float64], step: float, rotation: NDArray[np.float64]) -> None:
-    """The per-``step`` rotations ``(sin, cos)(w_i step)`` of a sine program's phasors."""
-    if p[KIND] == SINES:
-        for i in range(int(p[COUNT])):
-            omega = p[TERMS + 3 * i + 1]
-            rotation[2 * i] = math.sin(omega * step)
-            rotation[2 * i + 1] = math.cos(omega * step)
+def head_rotation(p: NDArray[np.float64], step: float, p_at: int = 0) -> None:
+    """Store the per-``step`` rotations ``(sin, cos)(w_i step)`` of a sine program's phasors.
+
+    Parameters
+    ----------
+    p
+        A vector holding the program (:class:`HeadParams`); its ``rotation`` is written.
+    step
+        The time step the phasors advance by, s (the plant sub-step).
+    p_at
+        Where the program lies in ``p``.
+    """
+    P = PARAMS
+    if p[p_at + P.kind] == SINES:
+        for i in range(int(p[p_at + P.length])):
+            omega = p[p_at + P.terms + 3 * i + 1]
+            p[p_at + P.rotation + 2 * i] = math.sin(omega * step)
+            p[p_at + P.rotation + 2 * i + 1] = math.cos(omega * step)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def head_start(
-    p: NDArray[np.float64], samples: NDArray[np.float64], t: float, phasor: NDArray[np.float64]
+    p: NDArray[np.float64],
+    samples: NDArray[np.float64],
+    t: float,
+    s: NDArray[np.float64],
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
     """d(t), and the phasors from which :func:`head_advance` steps on.
 
     For sines the phasors ``(sin, cos)`` of every term are computed exactly at ``t`` and each
     later step is a rotation (four multiplications instead of a sine); re-starting now and then
     bounds the rounding drift of the rotations.
+
+    Parameters
+    ----------
+    p, samples
+        The program (:class:`HeadParams`) and its samples.
+    t
+        Time, s.
+    s
+        A vector holding the phasors (:class:`HeadState`), written here.
+    p_at, s_at
+        Where the program and the phasors lie in ``p`` and ``s``.
+
+    Returns
+    -------
+    float
+        d(t), mm.
     """
-    if p[KIND] == SINES:
-        for i in range(int(p[COUNT])):
-            base = TERMS + 3 * i
+    P = PARAMS
+    if p[p_at + P.kind] == SINES:
+        phasor = s_at + STATE.phasor
+        for i in range(int(p[p_at + P.length])):
+            base = p_at + P.terms + 3 * i
             angle = p[base + 1] * t + p[base + 2]
-            phasor[2 * i] = math.sin(angle)
-            phasor[2 * i + 1] = math.cos(angle)
-    return head_position(p, samples, t)
+            s[phasor + 2 * i] = math.sin(angle)
+            s[phasor + 2 * i + 1] = math.cos(angle)
+    return head_position(p, samples, t, p_at)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -445,18 +554,40 @@ def head_advance(
     p: NDArray[np.float64],
     samples: NDArray[np.float64],
     t: float,
-    phasor: NDArray[np.float64],
-    rotation: NDArray[np.float64],
+    s: NDArray[np.float64],
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
-    """d at ``t``, one rotation step after the previous call (or :func:`head_start`)."""
-    if p[KIND] != SINES:
-        return head_position(p, samples, t)
-    d = p[OFFSET]
-    for i in range(int(p[COUNT])):
-        s, c = phasor[2 * i], phasor[2 * i + 1]
-        rs, rc = rotation[2 * i], rotation[2 * i + 1]
-        s, c = s * rc + c * rs, c * rc - s * rs
-        phasor[2 * i] = s
-        phasor[2 * i + 1] = c
-        d += p[TERMS + 3 * i] * s
+    """d at ``t``, one rotation step after the previous call (or :func:`head_start`).
+
+    Parameters
+    ----------
+    p, samples
+        The program (:class:`HeadParams`, its rotations stored by :func:`head_rotation`) and
+        its samples.
+    t
+        Time, s (one rotation step after the previous call).
+    s
+        A vector holding the phasors (:class:`HeadState`), advanced here.
+    p_at, s_at
+        Where the program and the phasors lie in ``p`` and ``s``.
+
+    Returns
+    -------
+    float
+        d(t), mm.
+    """
+    P = PARAMS
+    if p[p_at + P.kind] != SINES:
+        return head_position(p, samples, t, p_at)
+    d = p[p_at + P.offset]
+    phasor = s_at + STATE.phasor
+    rotation = p_at + P.rotation
+    for i in range(int(p[p_at + P.length])):
+        s_i, c_i = s[phasor + 2 * i], s[phasor + 2 * i + 1]
+        rs, rc = p[rotation + 2 * i], p[rotation + 2 * i + 1]
+        s_i, c_i = s_i * rc + c_i * rs, c_i * rc - s_i * rs
+        s[phasor + 2 * i] = s_i
+        s[phasor + 2 * i + 1] = c_i
+        d += p[p_at + P.terms + 3 * i] * s_i
     return d

@@ -8,19 +8,26 @@ itself holds no random state and the same function serves a batch of scenarios.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
 from headmotion.config import Config
+from headmotion.layout import packed
 
-# parameter layout
-NOISE_STD = 0
-RESOLUTION = 1
-BIAS = 2
-INV_RESOLUTION = 3  # 0 when there is no quantisation
-N_PARAMS = 4
+
+class SensorParams(NamedTuple):
+    """Parameter layout: field sizes (see :mod:`headmotion.layout`)."""
+
+    noise_std: int = 1
+    resolution: int = 1  # 0: no quantisation
+    bias: int = 1
+    inverse_resolution: int = 1  # 0 when there is no quantisation
+
+
+PARAMS, N_PARAMS = packed(SensorParams)
 
 
 @dataclass(frozen=True)
@@ -33,28 +40,79 @@ class SensorModel:
 
     @classmethod
     def force_sensor(cls, config: Config) -> SensorModel:
-        """The force sensor of ``config``, in N."""
+        """The force sensor of ``config``, in N.
+
+        Parameters
+        ----------
+        config
+            The configuration (``[force_sensor]``).
+
+        Returns
+        -------
+        SensorModel
+            The sensor.
+        """
         sensor = config.force_sensor
         return cls(sensor.noise_std_n, sensor.resolution_n, sensor.bias_n)
 
     @classmethod
     def encoder(cls, config: Config) -> SensorModel:
-        """The stage encoder of ``config``, in mm."""
+        """The stage encoder of ``config``, in mm.
+
+        Parameters
+        ----------
+        config
+            The configuration (``[encoder]``).
+
+        Returns
+        -------
+        SensorModel
+            The encoder, without bias.
+        """
         return cls(config.encoder.noise_std_mm, config.encoder.resolution_mm, 0.0)
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector read by :func:`sensor_reading`."""
-        inverse = 1.0 / self.resolution if self.resolution > 0.0 else 0.0
-        return np.array([self.noise_std, self.resolution, self.bias, inverse], dtype=float)
+        """The packed parameter vector read by :func:`sensor_reading`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`SensorParams`.
+        """
+        p = np.zeros(N_PARAMS)
+        p[PARAMS.noise_std] = self.noise_std
+        p[PARAMS.resolution] = self.resolution
+        p[PARAMS.bias] = self.bias
+        p[PARAMS.inverse_resolution] = 1.0 / self.resolution if self.resolution > 0.0 else 0.0
+        return p
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def sensor_reading(p: NDArray[np.float64], true_value: float, standard_normal: float) -> float:
+def sensor_reading(
+    p: NDArray[np.float64], true_value: float, standard_normal: float, p_at: int = 0
+) -> float:
     """What the sensor reports for ``true_value`` given one standard normal draw.
 
     The reading is rounded to the nearest multiple of the resolution (none when it is 0).
+
+    Parameters
+    ----------
+    p
+        A vector holding the sensor's parameters (:class:`SensorParams`).
+    true_value
+        What the sensor measures.
+    standard_normal
+        One draw of the noise stream.
+    p_at
+        Where the sensor lies in ``p``.
+
+    Returns
+    -------
+    float
+        The reading.
     """
-    value = true_value + p[BIAS] + p[NOISE_STD] * standard_normal
-    if p[RESOLUTION] > 0.0:
-        return p[RESOLUTION] * np.floor(value * p[INV_RESOLUTION] + 0.5)
+    value = true_value + p[p_at + PARAMS.bias] + p[p_at + PARAMS.noise_std] * standard_normal
+    resolution = p[p_at + PARAMS.resolution]
+    if resolution > 0.0:
+        return resolution * np.floor(value * p[p_at + PARAMS.inverse_resolution] + 0.5)
     return value

@@ -18,33 +18,44 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
+import control as ct
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
 from headmotion.config import Config
+from headmotion.layout import packed
 
-# parameter layout
-GAIN = 0
-COULOMB_FWD = 1
-COULOMB_BWD = 2
-STATIC_FWD = 3
-STATIC_BWD = 4
-INV_STRIBECK_V = 5  # 1 / Stribeck velocity: the sub-step multiplies, never divides
-U_LIMIT = 6
-X_MIN = 7
-X_MAX = 8
-DECAY = 9  # exp(-a' h)
-G1 = 10  # velocity gain per unit acceleration over one sub-step
-G2 = 11  # position gain per unit acceleration over one sub-step
-HAS_FRICTION = 12
-N_PARAMS = 13
 
-# state layout
-X = 0
-V = 1
-N_STATE = 2
+class StageParams(NamedTuple):
+    """Parameter layout: field sizes (see :mod:`headmotion.layout`)."""
+
+    gain: int = 1  # b, mm/(V s^2)
+    coulomb_forward: int = 1  # V
+    coulomb_backward: int = 1  # V
+    static_forward: int = 1  # V
+    static_backward: int = 1  # V
+    inverse_stribeck_velocity: int = 1  # s/mm: the sub-step multiplies, never divides
+    command_limit: int = 1  # V
+    travel_min: int = 1  # mm
+    travel_max: int = 1  # mm
+    decay: int = 1  # exp(-a' h)
+    g1: int = 1  # velocity gain per unit acceleration over one sub-step
+    g2: int = 1  # position gain per unit acceleration over one sub-step
+    has_friction: int = 1
+
+
+class StageState(NamedTuple):
+    """State layout: field sizes."""
+
+    position: int = 1  # x, mm
+    velocity: int = 1  # x', mm/s
+
+
+PARAMS, N_PARAMS = packed(StageParams)
+STATE, N_STATE = packed(StageState)
 
 
 @dataclass(frozen=True)
@@ -76,7 +87,18 @@ class StageModel:
 
     @classmethod
     def from_config(cls, config: Config) -> StageModel:
-        """The stage of ``config`` at its plant sub-step."""
+        """The stage of ``config`` at its plant sub-step.
+
+        Parameters
+        ----------
+        config
+            The configuration (``[stage]`` and the plant sub-step).
+
+        Returns
+        -------
+        StageModel
+            The stage.
+        """
         stage = config.stage
         return cls(
             gain=stage.gain_mm_per_v_s2,
@@ -98,8 +120,24 @@ class StageModel:
         """The stage pole including viscous friction, ``a + b beta``."""
         return self.pole + self.gain * self.viscous
 
+    def transfer_function(self) -> ct.TransferFunction:
+        """The linear stage ``P_m(s) = b / (s (s + a + b beta))``, mm/V (friction's linear part).
+
+        Returns
+        -------
+        control.TransferFunction
+            P_m(s), the model the loop analysis and the lead feed-forward's G_m are built on.
+        """
+        return ct.tf([self.gain], [1.0, self.effective_pole, 0.0])
+
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector read by :func:`stage_substep`."""
+        """The packed parameter vector read by :func:`stage_substep`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`StageParams`, with the exact sub-step discretisation.
+        """
         h = self.substep_s
         a = self.effective_pole
         if a * h > 1e-9:
@@ -109,65 +147,115 @@ class StageModel:
         else:  # a double integrator
             decay, g1, g2 = 1.0, h, 0.5 * h * h
         p = np.zeros(N_PARAMS)
-        p[GAIN] = self.gain
-        p[COULOMB_FWD] = self.coulomb_forward
-        p[COULOMB_BWD] = self.coulomb_backward
-        p[STATIC_FWD] = self.static_forward
-        p[STATIC_BWD] = self.static_backward
-        p[INV_STRIBECK_V] = 1.0 / self.stribeck_velocity
-        p[U_LIMIT] = self.command_limit
-        p[X_MIN] = self.travel_min
-        p[X_MAX] = self.travel_max
-        p[DECAY] = decay
-        p[G1] = g1
-        p[G2] = g2
+        p[PARAMS.gain] = self.gain
+        p[PARAMS.coulomb_forward] = self.coulomb_forward
+        p[PARAMS.coulomb_backward] = self.coulomb_backward
+        p[PARAMS.static_forward] = self.static_forward
+        p[PARAMS.static_backward] = self.static_backward
+        p[PARAMS.inverse_stribeck_velocity] = 1.0 / self.stribeck_velocity
+        p[PARAMS.command_limit] = self.command_limit
+        p[PARAMS.travel_min] = self.travel_min
+        p[PARAMS.travel_max] = self.travel_max
+        p[PARAMS.decay] = decay
+        p[PARAMS.g1] = g1
+        p[PARAMS.g2] = g2
         has_friction = max(
             self.coulomb_forward, self.coulomb_backward, self.static_forward, self.static_backward
         )
-        p[HAS_FRICTION] = 1.0 if has_friction > 0.0 else 0.0
+        p[PARAMS.has_friction] = 1.0 if has_friction > 0.0 else 0.0
         return p
 
     @staticmethod
     def initial_state(position: float) -> NDArray[np.float64]:
-        """The stage at rest at ``position``."""
+        """The stage at rest at ``position``.
+
+        Parameters
+        ----------
+        position
+            mm.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`StageState`.
+        """
         state = np.zeros(N_STATE)
-        state[X] = position
+        state[STATE.position] = position
         return state
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def friction_voltage(p: NDArray[np.float64], v: float) -> float:
-    """Sliding friction at velocity ``v != 0`` as the voltage that cancels it."""
-    ratio = v * p[INV_STRIBECK_V]
+def friction_voltage(p: NDArray[np.float64], v: float, p_at: int = 0) -> float:
+    """Sliding friction at velocity ``v != 0`` as the voltage that cancels it.
+
+    Parameters
+    ----------
+    p
+        A vector holding the stage's parameters (:class:`StageParams`).
+    v
+        The velocity, mm/s (not 0).
+    p_at
+        Where the stage lies in ``p``.
+
+    Returns
+    -------
+    float
+        The friction, V, signed like ``v``.
+    """
+    P = PARAMS
+    ratio = v * p[p_at + P.inverse_stribeck_velocity]
     # beyond ~6 Stribeck velocities exp(-r^2) < 1e-17: below the rounding of the Coulomb level
     stribeck = math.exp(-ratio * ratio) if ratio * ratio < 40.0 else 0.0
     if v > 0.0:
-        return p[COULOMB_FWD] + (p[STATIC_FWD] - p[COULOMB_FWD]) * stribeck
-    return -(p[COULOMB_BWD] + (p[STATIC_BWD] - p[COULOMB_BWD]) * stribeck)
+        coulomb = p[p_at + P.coulomb_forward]
+        return coulomb + (p[p_at + P.static_forward] - coulomb) * stribeck
+    coulomb = p[p_at + P.coulomb_backward]
+    return -(coulomb + (p[p_at + P.static_backward] - coulomb) * stribeck)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def stage_substep(
-    p: NDArray[np.float64], x: float, v: float, command: float
+    p: NDArray[np.float64], x: float, v: float, command: float, p_at: int = 0
 ) -> tuple[float, float]:
-    """The stage position and velocity one plant sub-step later, with the command held."""
-    u = min(max(command, -p[U_LIMIT]), p[U_LIMIT])
-    if p[HAS_FRICTION] != 0.0:
+    """The stage position and velocity one plant sub-step later, with the command held.
+
+    Parameters
+    ----------
+    p
+        A vector holding the stage's parameters (:class:`StageParams`).
+    x, v
+        Position (mm) and velocity (mm/s) now.
+    command
+        The command held over the sub-step, V (limited here).
+    p_at
+        Where the stage lies in ``p``.
+
+    Returns
+    -------
+    x, v
+        Position and velocity one sub-step later.
+    """
+    P = PARAMS
+    limit = p[p_at + P.command_limit]
+    u = min(max(command, -limit), limit)
+    has_friction = p[p_at + P.has_friction] != 0.0
+    if has_friction:
         if v == 0.0:
-            if -p[STATIC_BWD] <= u <= p[STATIC_FWD]:
+            if -p[p_at + P.static_backward] <= u <= p[p_at + P.static_forward]:
                 return x, 0.0  # stuck: friction balances the command
-            friction = p[STATIC_FWD] if u > 0.0 else -p[STATIC_BWD]
+            friction = p[p_at + P.static_forward] if u > 0.0 else -p[p_at + P.static_backward]
         else:
-            friction = friction_voltage(p, v)
-        drive = p[GAIN] * (u - friction)
+            friction = friction_voltage(p, v, p_at)
+        drive = p[p_at + P.gain] * (u - friction)
     else:
-        drive = p[GAIN] * u
-    v_new = p[DECAY] * v + p[G1] * drive
-    x_new = x + p[G1] * v + p[G2] * drive
-    if p[HAS_FRICTION] != 0.0 and v * v_new < 0.0:
+        drive = p[p_at + P.gain] * u
+    g1 = p[p_at + P.g1]
+    v_new = p[p_at + P.decay] * v + g1 * drive
+    x_new = x + g1 * v + p[p_at + P.g2] * drive
+    if has_friction and v * v_new < 0.0:
         v_new = 0.0  # the velocity reversed inside the sub-step: the stage sticks
-    if x_new > p[X_MAX]:
-        return p[X_MAX], 0.0
-    if x_new < p[X_MIN]:
-        return p[X_MIN], 0.0
+    if x_new > p[p_at + P.travel_max]:
+        return p[p_at + P.travel_max], 0.0
+    if x_new < p[p_at + P.travel_min]:
+        return p[p_at + P.travel_min], 0.0
     return x_new, v_new

@@ -13,14 +13,16 @@ the fault campaign and the runtime alike:
    command is 0 and the drive off;
 6. the supervisor guards the command (saturation, stall) before it goes out.
 
-The blocks keep their own parameter and state vectors (:class:`ControllerArrays`), so this
-function allocates nothing and never raises, whatever the readings.
+The blocks are nested in one parameter and one state vector (:class:`ControllerParams`,
+:class:`ControllerState`), each reached by its base offset, and the sample's inputs and
+outputs are the first fields of the state; so this function allocates nothing and never
+raises, whatever the readings.
 """
 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -31,25 +33,47 @@ from headmotion.config import Config
 from headmotion.control import cascade
 from headmotion.control.cascade import Cascade, Mode
 from headmotion.errors import UserError
-from headmotion.layout import packed
+from headmotion.layout import packed, span
 from headmotion.procedure import steps
 from headmotion.procedure import supervisor as sup
 from headmotion.procedure.steps import Procedure
 from headmotion.procedure.supervisor import Supervisor
 
 
-class GlueState(NamedTuple):
-    """State of the glue between the blocks: field sizes. The first fields are outputs."""
+class ControllerParams(NamedTuple):
+    """Parameter layout of the device controller: its blocks, nested (see
+    :mod:`headmotion.layout`)."""
 
+    cascade: int = cascade.N_PARAMS
+    supervisor: int = sup.N_PARAMS
+    procedure: int = steps.N_PARAMS
+
+
+class ControllerState(NamedTuple):
+    """State layout of the device controller: field sizes. The sample's inputs come first
+    (the caller writes them before :func:`controller_sample`), then its outputs, then the
+    blocks' own states."""
+
+    position: int = 1  # in: encoder reading, mm (any value)
+    force: int = 1  # in: force-sensor reading, N (any value)
+    position_valid: int = 1  # in: 1 when the encoder reading arrived this sample
+    force_valid: int = 1  # in: 1 when the force reading arrived this sample
+    period: int = 1  # in: time since the previous sample, s (device clock)
+    cutter: int = 1  # in: the CR mechanism's reported position, mm
+    request: int = 1  # in: an operator request (supervisor.REQUEST_NONE, ...)
     command: int = 1  # out: stage command, V
     cutter_target: int = 1  # out: CR mechanism target, mm
     enable: int = 1  # out: 1 while the stage drive is enabled
     accepted: int = 1  # out: 1 when this sample reached the controller
     alarms: int = 1  # out: alarm bits raised this sample
     drive: int = 1  # how the cascade was driven last sample (-1: not yet, see SAFE_DRIVE)
+    cascade: int = cascade.N_STATE
+    supervisor: int = sup.N_STATE
+    procedure: int = steps.N_STATE
 
 
-GLUE, N_GLUE = packed(GlueState)
+PARAMS, N_PARAMS = packed(ControllerParams)
+STATE, N_STATE = packed(ControllerState)
 SAFE_DRIVE = 10
 """``drive`` in a safe state is ``SAFE_DRIVE + mode``; in normal operation it is the
 procedure's POSITION_CONTROL or COMPENSATION."""
@@ -110,15 +134,22 @@ def check_procedure_config(config: Config) -> None:
 
 @dataclass
 class ControllerArrays:
-    """The device controller's parameter and state vectors, block by block."""
+    """The device controller's parameter and state vectors (:class:`ControllerParams`,
+    :class:`ControllerState`), with views of each block's part for Python-side readers."""
 
-    cascade_p: NDArray[np.float64]
-    cascade_s: NDArray[np.float64]
-    supervisor_p: NDArray[np.float64]
-    supervisor_s: NDArray[np.float64]
-    procedure_p: NDArray[np.float64]
-    procedure_s: NDArray[np.float64]
-    glue: NDArray[np.float64]
+    params: NDArray[np.float64]
+    state: NDArray[np.float64]
+    cascade_p: NDArray[np.float64] = field(init=False, repr=False)
+    cascade_s: NDArray[np.float64] = field(init=False, repr=False)
+    supervisor_p: NDArray[np.float64] = field(init=False, repr=False)
+    supervisor_s: NDArray[np.float64] = field(init=False, repr=False)
+    procedure_p: NDArray[np.float64] = field(init=False, repr=False)
+    procedure_s: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for block in ("cascade", "supervisor", "procedure"):
+            setattr(self, f"{block}_p", self.params[span(ControllerParams, block)])
+            setattr(self, f"{block}_s", self.state[span(ControllerState, block)])
 
     @classmethod
     def build(
@@ -131,7 +162,23 @@ class ControllerArrays:
     ) -> ControllerArrays:
         """The controller at rest at ``position`` (mm), out of contact, before the start.
 
-        With ``hold_force`` the procedure stops at SETTLE and holds the contact force.
+        Parameters
+        ----------
+        config
+            The configuration.
+        mode
+            The compensation mode engaged from the touch on.
+        position
+            The encoder reading at rest, mm.
+        auto_start
+            Start the procedure at once (else on a start request).
+        hold_force
+            Stop the procedure at SETTLE and hold the contact force.
+
+        Returns
+        -------
+        ControllerArrays
+            The vectors.
 
         Raises
         ------
@@ -147,23 +194,28 @@ class ControllerArrays:
         controller = Cascade.from_config(config, mode)
         supervisor = Supervisor.from_config(config)
         procedure = Procedure(config, int(mode), auto_start, hold_force)
-        glue = np.zeros(N_GLUE)
-        glue[GLUE.enable] = 1.0
-        glue[GLUE.cutter_target] = config.cutter.in_tube_mm
-        glue[GLUE.drive] = -1.0
-        return cls(
-            cascade_p=controller.params(),
-            cascade_s=controller.initial_state(Mode.NONE, position, 0.0),
-            supervisor_p=supervisor.params(),
-            supervisor_s=supervisor.initial_state(),
-            procedure_p=procedure.params(),
-            procedure_s=procedure.initial_state(position),
-            glue=glue,
-        )
+        params = np.zeros(N_PARAMS)
+        params[span(ControllerParams, "cascade")] = controller.params()
+        params[span(ControllerParams, "supervisor")] = supervisor.params()
+        params[span(ControllerParams, "procedure")] = procedure.params()
+        state = np.zeros(N_STATE)
+        state[STATE.enable] = 1.0
+        state[STATE.cutter_target] = config.cutter.in_tube_mm
+        state[STATE.drive] = -1.0
+        state[span(ControllerState, "cascade")] = controller.initial_state(Mode.NONE, position, 0.0)
+        state[span(ControllerState, "supervisor")] = supervisor.initial_state()
+        state[span(ControllerState, "procedure")] = procedure.initial_state(position)
+        return cls(params, state)
 
     def copy(self) -> ControllerArrays:
-        """Independent copies of every vector."""
-        return ControllerArrays(*(np.array(v, copy=True) for v in self.__dict__.values()))
+        """Independent copies of both vectors.
+
+        Returns
+        -------
+        ControllerArrays
+            The copy.
+        """
+        return ControllerArrays(self.params.copy(), self.state.copy())
 
     def sample(
         self,
@@ -175,41 +227,37 @@ class ControllerArrays:
         cutter: float = 0.0,
         request: int = 0,
     ) -> float:
-        """One device sample (:func:`controller_sample`) on these vectors: the command in V.
+        """One device sample (:func:`controller_sample`) on these vectors.
 
-        ``period`` defaults to the configured control period.
+        Parameters
+        ----------
+        position, force
+            Encoder (mm) and force-sensor (N) readings, as they arrived (any value).
+        position_valid, force_valid
+            Whether each reading arrived this sample.
+        period
+            Time since the previous sample, s; defaults to the configured control period.
+        cutter
+            The CR mechanism's reported position, mm.
+        request
+            An operator request (``supervisor.REQUEST_NONE``, ...).
+
+        Returns
+        -------
+        float
+            The stage command, V.
         """
         if period is None:
             period = float(self.supervisor_p[sup.PARAMS.period])
-        return float(
-            controller_sample(
-                self.cascade_p,
-                self.cascade_s,
-                self.supervisor_p,
-                self.supervisor_s,
-                self.procedure_p,
-                self.procedure_s,
-                self.glue,
-                position,
-                force,
-                position_valid,
-                force_valid,
-                period,
-                cutter,
-                request,
-            )
+        write_sample(
+            self.state, position, force, position_valid, force_valid, period, cutter, request
         )
+        return float(controller_sample(self.params, self.state))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def controller_sample(
-    cp: NDArray[np.float64],
-    cs: NDArray[np.float64],
-    sp: NDArray[np.float64],
-    ss: NDArray[np.float64],
-    pp: NDArray[np.float64],
-    ps: NDArray[np.float64],
-    glue: NDArray[np.float64],
+def write_sample(
+    s: NDArray[np.float64],
     position: float,
     force: float,
     position_valid: bool,
@@ -217,13 +265,13 @@ def controller_sample(
     period: float,
     cutter: float,
     request: int,
-) -> float:
-    """One device sample from the readings: returns the stage command in V.
+) -> None:
+    """Write one sample's inputs into the controller's state, for :func:`controller_sample`.
 
     Parameters
     ----------
-    cp, cs, sp, ss, pp, ps, glue
-        The blocks' vectors (:class:`ControllerArrays`), updated in place.
+    s
+        The controller's state (:class:`ControllerState`).
     position, force
         Encoder (mm) and force-sensor (N) readings, as they arrived (any value).
     position_valid, force_valid
@@ -234,96 +282,133 @@ def controller_sample(
         The CR mechanism's reported position, mm.
     request
         An operator request: ``REQUEST_NONE``, ``_HOLD``, ``_RETRACT``, ``_REARM`` or ``_START``.
+    """
+    s[STATE.position] = position
+    s[STATE.force] = force
+    s[STATE.position_valid] = 1.0 if position_valid else 0.0
+    s[STATE.force_valid] = 1.0 if force_valid else 0.0
+    s[STATE.period] = period
+    s[STATE.cutter] = cutter
+    s[STATE.request] = request
 
-    The cutter target, drive enable, acceptance and alarms of the sample are left in ``glue``.
+
+@njit(cache=True, inline="always", error_model="numpy")
+def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
+    """One device sample from the readings in ``s`` (:func:`write_sample`): the stage command.
+
+    Parameters
+    ----------
+    p, s
+        The controller's vectors (:class:`ControllerParams`, :class:`ControllerState`); the
+        blocks' states are updated in place, and the sample's outputs (command, cutter
+        target, drive enable, acceptance and alarms) are left in ``s``.
+
+    Returns
+    -------
+    float
+        The stage command, V.
     """
     S = sup.STATE
     P = steps.STATE
+    CP, CS = PARAMS.cascade, STATE.cascade
+    SP, SS = PARAMS.supervisor, STATE.supervisor
+    PP, PS = PARAMS.procedure, STATE.procedure
+    position = s[STATE.position]
+    force = s[STATE.force]
+    position_valid = s[STATE.position_valid] != 0.0
+    force_valid = s[STATE.force_valid] != 0.0
+    period = s[STATE.period]
+    cutter = s[STATE.cutter]
+    request = int(s[STATE.request])
     # 1. screening
-    alarms = sup.screen_timing(sp, ss, period)
-    position_alarms = sup.screen_position(sp, ss, position, position_valid, period)
-    force_alarms = sup.screen_force(sp, ss, force, force_valid)
+    alarms = sup.screen_timing(p, s, period, SP, SS)
+    position_alarms = sup.screen_position(p, s, position, position_valid, period, SP, SS)
+    force_alarms = sup.screen_force(p, s, force, force_valid, SP, SS)
     alarms |= position_alarms | force_alarms
     position_ok = position_alarms == 0
     force_ok = force_alarms == 0
     accepted = position_ok and force_ok and not alarms & sup.ALARM.overrun
-    step_before = int(ps[P.step])
-    compensating = ss[S.mode] == sup.ARMED and ps[P.control] == steps.COMPENSATION
+    step_before = int(s[PS + P.step])
+    compensating = s[SS + S.mode] == sup.ARMED and s[PS + P.control] == steps.COMPENSATION
     if force_ok:
-        alarms |= sup.watch_loop(sp, ss, ps[P.setpoint], compensating)
+        alarms |= sup.watch_loop(p, s, s[PS + P.setpoint], compensating, SP, SS)
 
     # 2. operator requests
     if request == sup.REQUEST_HOLD or request == sup.REQUEST_RETRACT:
         alarms |= sup.ALARM.operator
     elif request == sup.REQUEST_REARM:
-        if sup.rearm(ss, alarms):
+        if sup.rearm(s, alarms, SS):
             if step_before == steps.FAILED or step_before == steps.DONE:
-                steps.go(ps, steps.IDLE)
-            ps[P.control] = steps.POSITION_CONTROL
-            ps[P.reference] = ss[S.position]
+                steps.go(s, steps.IDLE, PS)
+            s[PS + P.control] = steps.POSITION_CONTROL
+            s[PS + P.reference] = s[SS + S.position]
     elif request == sup.REQUEST_START and step_before == steps.IDLE:
-        ps[P.start_requested] = 1.0
+        s[PS + P.start_requested] = 1.0
 
     # 3. the procedure, while armed, on accepted samples
-    estimate = cs[cascade.STATE.disturbance_estimate]
-    tared = ss[S.force]
-    if ss[S.mode] == sup.ARMED and accepted and not alarms & sup.TRIPS:
+    estimate = s[CS + cascade.STATE.disturbance_estimate]
+    tared = s[SS + S.force]
+    if s[SS + S.mode] == sup.ARMED and accepted and not alarms & sup.TRIPS:
         pause_alarm = alarms & (sup.ALARM.contact_lost | sup.ALARM.motion_excess) != 0
-        steps.procedure_step(pp, ps, ss[S.position], tared, estimate, cutter, pause_alarm)
-        if ps[P.self_test_done] != 0.0:
-            sup.apply_self_test(ss, ps[P.force_zero], ps[P.noise])
-        if ps[P.step] == steps.FAILED and step_before != steps.FAILED:
+        s[PS + P.position] = s[SS + S.position]
+        s[PS + P.force] = tared
+        s[PS + P.cutter] = cutter
+        s[PS + P.pause] = 1.0 if pause_alarm else 0.0
+        steps.procedure_step(p, s, PP, PS)
+        if s[PS + P.self_test_done] != 0.0:
+            sup.apply_self_test(s, s[PS + P.force_zero], s[PS + P.noise], SS)
+        if s[PS + P.step] == steps.FAILED and step_before != steps.FAILED:
             alarms |= sup.ALARM.procedure_fault
 
     # 4. trips: the rule chooses the safe state; a safe state only escalates
-    ss[S.latched] = int(ss[S.latched]) | alarms
-    known = sup.force_known(ss)
+    s[SS + S.latched] = int(s[SS + S.latched]) | alarms
+    known = sup.force_known(s, SS)
     in_contact = steps.in_contact_step(step_before) or (
-        known and ss[S.force] > sp[sup.PARAMS.contact_min]
+        known and s[SS + S.force] > p[SP + sup.PARAMS.contact_min]
     )
     if alarms & sup.TRIPS:
         if request == sup.REQUEST_HOLD:
-            sup.enter_safe_state(ss, sup.HOLD, alarms & sup.TRIPS)
+            sup.enter_safe_state(s, sup.HOLD, alarms & sup.TRIPS, SS)
         elif request == sup.REQUEST_RETRACT:
-            sup.enter_safe_state(ss, sup.RETRACT, alarms & sup.TRIPS)
+            sup.enter_safe_state(s, sup.RETRACT, alarms & sup.TRIPS, SS)
         sup.enter_safe_state(
-            ss, sup.safe_state_for(int(ss[S.latched]), in_contact), alarms & sup.TRIPS
+            s, sup.safe_state_for(int(s[SS + S.latched]), in_contact), alarms & sup.TRIPS, SS
         )
-    mode = int(ss[S.mode])
-    if mode != sup.ARMED and ps[P.step] != steps.FAILED and ps[P.step] != steps.DONE:
-        steps.fail(ps, steps.REASON_SAFETY)
-    if mode == sup.RETRACT and sup.retract_timed_out(sp, ss, in_contact):
+    mode = int(s[SS + S.mode])
+    if mode != sup.ARMED and s[PS + P.step] != steps.FAILED and s[PS + P.step] != steps.DONE:
+        steps.fail(s, steps.REASON_SAFETY, PS)
+    if mode == sup.RETRACT and sup.retract_timed_out(p, s, in_contact, SP, SS):
         alarms |= sup.ALARM.retract_timeout
-        ss[S.latched] = int(ss[S.latched]) | alarms
-        sup.enter_safe_state(ss, sup.DISABLE, sup.ALARM.retract_timeout)
+        s[SS + S.latched] = int(s[SS + S.latched]) | alarms
+        sup.enter_safe_state(s, sup.DISABLE, sup.ALARM.retract_timeout, SS)
         mode = sup.DISABLE
 
     # 5. the command: decide how the cascade is driven, then step it once
-    command = ss[S.command]
-    drive = int(glue[GLUE.drive])
-    rebase = ss[S.rebase] != 0.0
+    command = s[SS + S.command]
+    drive = int(s[STATE.drive])
+    rebase = s[SS + S.rebase] != 0.0
     run = False
     new_drive = drive
-    cascade_mode = 0
+    cascade_mode = cascade.POSITION_ONLY
     reference = 0.0
     if mode == sup.ARMED:
-        glue[GLUE.cutter_target] = ps[P.cutter_target]
+        s[STATE.cutter_target] = s[PS + P.cutter_target]
         if accepted:
             run = True
-            new_drive = int(ps[P.control])
+            new_drive = int(s[PS + P.control])
             if new_drive == steps.COMPENSATION:
-                cascade_mode = int(pp[steps.PARAMS.mode])
-                cs[cascade.STATE.force_setpoint] = ps[P.setpoint]
-                cs[cascade.STATE.reference_offset] = ps[P.offset]
+                cascade_mode = int(p[PP + steps.PARAMS.mode])
+                s[CS + cascade.STATE.force_setpoint] = s[PS + P.setpoint]
+                s[CS + cascade.STATE.reference_offset] = s[PS + P.offset]
                 if drive != steps.COMPENSATION:
-                    cascade.engage_force_control(cp, cs, tared, cascade_mode)
+                    cascade.engage_force_control(p, s, tared, cascade_mode, CP, CS)
             else:
-                reference = ps[P.reference]
+                reference = s[PS + P.reference]
     else:
         # the cutter goes back inside the tube, or stays home once the tube is released
-        released = ps[P.released] != 0.0
-        glue[GLUE.cutter_target] = (
-            pp[steps.PARAMS.cutter_home] if released else pp[steps.PARAMS.cutter_in_tube]
+        released = s[PS + P.released] != 0.0
+        s[STATE.cutter_target] = (
+            p[PP + steps.PARAMS.cutter_home] if released else p[PP + steps.PARAMS.cutter_in_tube]
         )
         if mode == sup.DISABLE:
             command = 0.0
@@ -331,33 +416,35 @@ def controller_sample(
             run = True
             new_drive = SAFE_DRIVE + mode
             if mode == sup.HOLD:
-                reference = ss[S.hold_reference]
+                reference = s[SS + S.hold_reference]
             else:
-                reference = sup.retract_reference(sp, ss, estimate, known and in_contact)
+                reference = sup.retract_reference(p, s, estimate, known and in_contact, SP, SS)
     if run:
-        if cascade_mode == 0:
+        if cascade_mode == cascade.POSITION_ONLY:
             if drive != new_drive or rebase:  # a new drive, or the encoder jumped: no bump
-                cascade.engage_position_control(cp, cs, reference, ss[S.position], rebase)
-                ss[S.rebase] = 0.0
-            cs[cascade.STATE.hold_position] = reference
-        command = cascade.cascade_step(cp, cs, ss[S.position], tared, cascade_mode)
+                cascade.engage_position_control(s, reference, s[SS + S.position], rebase, CS)
+                s[SS + S.rebase] = 0.0
+            s[CS + cascade.STATE.hold_position] = reference
+        command = cascade.cascade_step(p, s, s[SS + S.position], tared, cascade_mode, CP, CS)
         drive = new_drive
 
     # 6. the guard
     if mode != sup.DISABLE:
-        guard = sup.guard_command(sp, ss, command)
+        guard = sup.guard_command(p, s, command, SP, SS)
         if guard:
             alarms |= guard
-            ss[S.latched] = int(ss[S.latched]) | guard
-            sup.enter_safe_state(ss, sup.safe_state_for(int(ss[S.latched]), in_contact), guard)
-            if ss[S.mode] == sup.DISABLE:
+            s[SS + S.latched] = int(s[SS + S.latched]) | guard
+            sup.enter_safe_state(
+                s, sup.safe_state_for(int(s[SS + S.latched]), in_contact), guard, SS
+            )
+            if s[SS + S.mode] == sup.DISABLE:
                 command = 0.0
     else:
-        ss[S.command] = 0.0
-    ss[S.alarms] = alarms
-    glue[GLUE.command] = command
-    glue[GLUE.enable] = 0.0 if ss[S.mode] == sup.DISABLE else 1.0
-    glue[GLUE.accepted] = 1.0 if accepted else 0.0
-    glue[GLUE.alarms] = alarms
-    glue[GLUE.drive] = drive
+        s[SS + S.command] = 0.0
+    s[SS + S.alarms] = alarms
+    s[STATE.command] = command
+    s[STATE.enable] = 0.0 if s[SS + S.mode] == sup.DISABLE else 1.0
+    s[STATE.accepted] = 1.0 if accepted else 0.0
+    s[STATE.alarms] = alarms
+    s[STATE.drive] = drive
     return command

@@ -171,8 +171,13 @@ class ProcedureParams(NamedTuple):
 
 
 class ProcedureState(NamedTuple):
-    """State layout: field sizes. The first fields are outputs read every sample."""
+    """State layout: field sizes. The sample's inputs come first (the caller writes them),
+    then the outputs read every sample."""
 
+    position: int = 1  # in: the accepted encoder reading, mm
+    force: int = 1  # in: the accepted force, tared, N
+    cutter: int = 1  # in: the CR mechanism's reported position, mm
+    pause: int = 1  # in: 1 when the supervisor reports contact lost or motion excess
     step: int = 1  # one of the states above
     control: int = 1  # out: POSITION_CONTROL or COMPENSATION
     reference: int = 1  # out: position reference in POSITION_CONTROL, mm
@@ -281,28 +286,28 @@ class Procedure:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def go(s: NDArray[np.float64], step: int) -> None:
+def go(s: NDArray[np.float64], step: int, s_at: int = 0) -> None:
     """Enter ``step``: its clocks and sub-phase start from zero."""
-    s[STATE.step] = step
-    s[STATE.samples] = 0.0
-    s[STATE.phase] = 0.0
-    s[STATE.phase_samples] = 0.0
-    s[STATE.dwell] = 0.0
+    s[s_at + STATE.step] = step
+    s[s_at + STATE.samples] = 0.0
+    s[s_at + STATE.phase] = 0.0
+    s[s_at + STATE.phase_samples] = 0.0
+    s[s_at + STATE.dwell] = 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def fail(s: NDArray[np.float64], reason: int) -> None:
+def fail(s: NDArray[np.float64], reason: int, s_at: int = 0) -> None:
     """End the procedure: the supervisor takes over."""
-    go(s, FAILED)
-    s[STATE.reason] = reason
-    s[STATE.success] = 0.0
+    go(s, FAILED, s_at)
+    s[s_at + STATE.reason] = reason
+    s[s_at + STATE.success] = 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def next_phase(s: NDArray[np.float64]) -> None:
+def next_phase(s: NDArray[np.float64], s_at: int = 0) -> None:
     """Advance the sub-phase of the present state."""
-    s[STATE.phase] += 1.0
-    s[STATE.phase_samples] = 0.0
+    s[s_at + STATE.phase] += 1.0
+    s[s_at + STATE.phase_samples] = 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -315,20 +320,27 @@ def ramp(value: float, target: float, step: float) -> float:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def dwell_complete(
-    p: NDArray[np.float64], s: NDArray[np.float64], force: float, needed: float
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    force: float,
+    needed: float,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> bool:
     """Count samples with the force error inside the band; True once ``needed`` in a row."""
-    if abs(force - s[STATE.setpoint]) <= p[PARAMS.band]:
-        s[STATE.dwell] += 1.0
+    if abs(force - s[s_at + STATE.setpoint]) <= p[p_at + PARAMS.band]:
+        s[s_at + STATE.dwell] += 1.0
     else:
-        s[STATE.dwell] = 0.0
-    return s[STATE.dwell] >= needed
+        s[s_at + STATE.dwell] = 0.0
+    return s[s_at + STATE.dwell] >= needed
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def cutter_at(p: NDArray[np.float64], s: NDArray[np.float64], cutter: float) -> bool:
+def cutter_at(
+    p: NDArray[np.float64], s: NDArray[np.float64], cutter: float, p_at: int = 0, s_at: int = 0
+) -> bool:
     """Whether the cutter has reached its target."""
-    return abs(cutter - s[STATE.cutter_target]) <= p[PARAMS.cutter_tolerance]
+    return abs(cutter - s[s_at + STATE.cutter_target]) <= p[p_at + PARAMS.cutter_tolerance]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -345,194 +357,219 @@ def engaged_step(step: int) -> bool:
 
 @compiled_loop
 def procedure_step(
-    p: NDArray[np.float64],
-    s: NDArray[np.float64],
-    position: float,
-    force: float,
-    estimate: float,
-    cutter: float,
-    pause_alarm: bool,
+    p: NDArray[np.float64], s: NDArray[np.float64], p_at: int = 0, s_at: int = 0
 ) -> None:
     """One sample of the procedure from accepted readings; writes its outputs into ``s``.
 
-    ``position`` and ``force`` are the encoder reading (mm) and the tared force (N) the
-    supervisor accepted, ``estimate`` the DOB's d_hat (mm), ``cutter`` the CR mechanism's
-    position (mm), and ``pause_alarm`` whether the supervisor reports contact lost or the
-    head moving faster than the loop can follow.
+    Parameters
+    ----------
+    p, s
+        Vectors holding the procedure's parameters (:class:`ProcedureParams`) and state
+        (:class:`ProcedureState`). The caller writes the sample's inputs into the state first:
+        ``position`` and ``force``, the encoder reading (mm) and the tared force (N) the
+        supervisor accepted, ``cutter``, the CR mechanism's position (mm), and ``pause``, 1
+        when the supervisor reports contact lost or the head moving faster than the loop can
+        follow.
+    p_at, s_at
+        Where the procedure lies inside larger parameter and state vectors (the device
+        controller's).
     """
-    step = int(s[STATE.step])
-    s[STATE.samples] += 1.0
-    s[STATE.phase_samples] += 1.0
-    s[STATE.self_test_done] = 0.0
+    position = s[s_at + STATE.position]
+    force = s[s_at + STATE.force]
+    cutter = s[s_at + STATE.cutter]
+    pause_alarm = s[s_at + STATE.pause] != 0.0
+    step = int(s[s_at + STATE.step])
+    s[s_at + STATE.samples] += 1.0
+    s[s_at + STATE.phase_samples] += 1.0
+    s[s_at + STATE.self_test_done] = 0.0
     if step != IDLE and step != DONE and step != FAILED:
-        s[STATE.elapsed] += 1.0
-        if s[STATE.elapsed] > p[PARAMS.timeout]:
-            fail(s, REASON_TIMEOUT)
+        s[s_at + STATE.elapsed] += 1.0
+        if s[s_at + STATE.elapsed] > p[p_at + PARAMS.timeout]:
+            fail(s, REASON_TIMEOUT, s_at)
             return
-    elapsed = s[STATE.samples]
+    elapsed = s[s_at + STATE.samples]
 
     if step == IDLE:
-        s[STATE.control] = POSITION_CONTROL
-        if p[PARAMS.auto_start] != 0.0 or s[STATE.start_requested] != 0.0:
-            s[STATE.start_requested] = 0.0
-            s[STATE.standoff] = position
-            s[STATE.reference] = position
-            s[STATE.elapsed] = 0.0
-            s[STATE.pauses] = 0.0
-            s[STATE.violation] = 0.0
-            s[STATE.held] = 0.0
-            s[STATE.reason] = REASON_NONE
-            s[STATE.released] = 0.0
-            s[STATE.offset] = 0.0
-            s[STATE.progress] = 0.0
-            s[STATE.setpoint] = p[PARAMS.desired_force]
-            s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
-            go(s, STANDOFF)
+        s[s_at + STATE.control] = POSITION_CONTROL
+        if p[p_at + PARAMS.auto_start] != 0.0 or s[s_at + STATE.start_requested] != 0.0:
+            s[s_at + STATE.start_requested] = 0.0
+            s[s_at + STATE.standoff] = position
+            s[s_at + STATE.reference] = position
+            s[s_at + STATE.elapsed] = 0.0
+            s[s_at + STATE.pauses] = 0.0
+            s[s_at + STATE.violation] = 0.0
+            s[s_at + STATE.held] = 0.0
+            s[s_at + STATE.reason] = REASON_NONE
+            s[s_at + STATE.released] = 0.0
+            s[s_at + STATE.offset] = 0.0
+            s[s_at + STATE.progress] = 0.0
+            s[s_at + STATE.setpoint] = p[p_at + PARAMS.desired_force]
+            s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_in_tube]
+            go(s, STANDOFF, s_at)
     elif step == STANDOFF:
-        if elapsed >= p[PARAMS.standoff_settle]:
-            s[STATE.sum_force] = 0.0
-            s[STATE.sum_force_sq] = 0.0
-            go(s, SELF_TEST_FORCE)
+        if elapsed >= p[p_at + PARAMS.standoff_settle]:
+            s[s_at + STATE.sum_force] = 0.0
+            s[s_at + STATE.sum_force_sq] = 0.0
+            go(s, SELF_TEST_FORCE, s_at)
     elif step == SELF_TEST_FORCE:
-        s[STATE.sum_force] += force
-        s[STATE.sum_force_sq] += force * force
-        if elapsed >= p[PARAMS.self_test]:
-            mean = s[STATE.sum_force] / elapsed
-            variance = max(s[STATE.sum_force_sq] / elapsed - mean * mean, 0.0)
-            s[STATE.force_zero] = mean
-            s[STATE.noise] = np.sqrt(variance * elapsed / max(elapsed - 1.0, 1.0))
-            if abs(mean) > p[PARAMS.force_zero_max]:
-                fail(s, REASON_FORCE_ZERO)
-            elif s[STATE.noise] > p[PARAMS.noise_max]:
-                fail(s, REASON_NOISE)
+        s[s_at + STATE.sum_force] += force
+        s[s_at + STATE.sum_force_sq] += force * force
+        if elapsed >= p[p_at + PARAMS.self_test]:
+            mean = s[s_at + STATE.sum_force] / elapsed
+            variance = max(s[s_at + STATE.sum_force_sq] / elapsed - mean * mean, 0.0)
+            s[s_at + STATE.force_zero] = mean
+            s[s_at + STATE.noise] = np.sqrt(variance * elapsed / max(elapsed - 1.0, 1.0))
+            if abs(mean) > p[p_at + PARAMS.force_zero_max]:
+                fail(s, REASON_FORCE_ZERO, s_at)
+            elif s[s_at + STATE.noise] > p[p_at + PARAMS.noise_max]:
+                fail(s, REASON_NOISE, s_at)
             else:
-                s[STATE.self_test_done] = 1.0
-                s[STATE.test_target] = s[STATE.standoff] - p[PARAMS.encoder_test]
-                go(s, SELF_TEST_ENCODER)
+                s[s_at + STATE.self_test_done] = 1.0
+                s[s_at + STATE.test_target] = (
+                    s[s_at + STATE.standoff] - p[p_at + PARAMS.encoder_test]
+                )
+                go(s, SELF_TEST_ENCODER, s_at)
     elif step == SELF_TEST_ENCODER:
-        returning = s[STATE.phase] != 0.0
-        target = s[STATE.standoff] if returning else s[STATE.test_target]
-        s[STATE.reference] = ramp(s[STATE.reference], target, p[PARAMS.approach_step])
-        if s[STATE.reference] == target and abs(position - target) <= p[PARAMS.encoder_tolerance]:
+        returning = s[s_at + STATE.phase] != 0.0
+        target = s[s_at + STATE.standoff] if returning else s[s_at + STATE.test_target]
+        s[s_at + STATE.reference] = ramp(
+            s[s_at + STATE.reference], target, p[p_at + PARAMS.approach_step]
+        )
+        if (
+            s[s_at + STATE.reference] == target
+            and abs(position - target) <= p[p_at + PARAMS.encoder_tolerance]
+        ):
             if not returning:
-                next_phase(s)
+                next_phase(s, s_at)
             else:
-                s[STATE.reference] = s[STATE.standoff]
-                go(s, APPROACH)
-        elif elapsed >= p[PARAMS.encoder_timeout]:
-            fail(s, REASON_ENCODER)
+                s[s_at + STATE.reference] = s[s_at + STATE.standoff]
+                go(s, APPROACH, s_at)
+        elif elapsed >= p[p_at + PARAMS.encoder_timeout]:
+            fail(s, REASON_ENCODER, s_at)
     elif step == APPROACH:
-        s[STATE.reference] += p[PARAMS.approach_step]
-        if force > p[PARAMS.touch_threshold]:
-            s[STATE.control] = COMPENSATION
-            s[STATE.setpoint] = p[PARAMS.desired_force]
-            s[STATE.offset] = 0.0
-            go(s, SETTLE)
-        elif elapsed >= p[PARAMS.touch_timeout]:
-            fail(s, REASON_NO_TOUCH)
+        s[s_at + STATE.reference] += p[p_at + PARAMS.approach_step]
+        if force > p[p_at + PARAMS.touch_threshold]:
+            s[s_at + STATE.control] = COMPENSATION
+            s[s_at + STATE.setpoint] = p[p_at + PARAMS.desired_force]
+            s[s_at + STATE.offset] = 0.0
+            go(s, SETTLE, s_at)
+        elif elapsed >= p[p_at + PARAMS.touch_timeout]:
+            fail(s, REASON_NO_TOUCH, s_at)
     elif step == SETTLE or step == INSERTION_DWELL:
         if step == INSERTION_DWELL and pause_alarm:
-            pause(p, s, step)
-        elif dwell_complete(p, s, force, p[PARAMS.dwell]):
-            if step == SETTLE and p[PARAMS.hold_force] != 0.0:
-                s[STATE.held] = 1.0  # holding the force is the whole task: stay
+            pause(p, s, step, p_at, s_at)
+        elif dwell_complete(p, s, force, p[p_at + PARAMS.dwell], p_at, s_at):
+            if step == SETTLE and p[p_at + PARAMS.hold_force] != 0.0:
+                s[s_at + STATE.held] = 1.0  # holding the force is the whole task: stay
             else:
-                go(s, MYRINGOTOMY if step == SETTLE else INSERTION)
-        elif elapsed >= p[PARAMS.settle_timeout] and s[STATE.held] == 0.0:
-            fail(s, REASON_NOT_SETTLED)
+                go(s, MYRINGOTOMY if step == SETTLE else INSERTION, s_at)
+        elif elapsed >= p[p_at + PARAMS.settle_timeout] and s[s_at + STATE.held] == 0.0:
+            fail(s, REASON_NOT_SETTLED, s_at)
     elif step == MYRINGOTOMY:
         if pause_alarm:
-            pause(p, s, step)
+            pause(p, s, step, p_at, s_at)
         else:
-            myringotomy(p, s, cutter)
+            myringotomy(p, s, cutter, p_at, s_at)
     elif step == INSERTION:
         if pause_alarm:
-            pause(p, s, step)
-        elif int(s[STATE.phase]) == 0:
+            pause(p, s, step, p_at, s_at)
+        elif int(s[s_at + STATE.phase]) == 0:
             # a raised-cosine advance at the mean insertion speed: no step in the force rate
             # at either end, so the force loop does not overshoot toward the trip level
-            depth = p[PARAMS.insertion_depth]
-            s[STATE.progress] = min(s[STATE.progress] + p[PARAMS.insertion_step] / depth, 1.0)
-            s[STATE.offset] = depth * 0.5 * (1.0 - np.cos(np.pi * s[STATE.progress]))
-            s[STATE.setpoint] = p[PARAMS.desired_force] + p[PARAMS.stiffness] * s[STATE.offset]
-            if s[STATE.progress] >= 1.0:
-                next_phase(s)
-        elif s[STATE.phase_samples] >= p[PARAMS.insertion_hold]:
-            s[STATE.cutter_target] = p[PARAMS.cutter_home]
-            go(s, RELEASE)
+            depth = p[p_at + PARAMS.insertion_depth]
+            s[s_at + STATE.progress] = min(
+                s[s_at + STATE.progress] + p[p_at + PARAMS.insertion_step] / depth, 1.0
+            )
+            s[s_at + STATE.offset] = depth * 0.5 * (1.0 - np.cos(np.pi * s[s_at + STATE.progress]))
+            s[s_at + STATE.setpoint] = (
+                p[p_at + PARAMS.desired_force] + p[p_at + PARAMS.stiffness] * s[s_at + STATE.offset]
+            )
+            if s[s_at + STATE.progress] >= 1.0:
+                next_phase(s, s_at)
+        elif s[s_at + STATE.phase_samples] >= p[p_at + PARAMS.insertion_hold]:
+            s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_home]
+            go(s, RELEASE, s_at)
     elif step == PAUSED:
-        s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
+        s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_in_tube]
         if pause_alarm:  # the dwell counts only once the alarm has cleared
-            s[STATE.dwell] = 0.0
-        elif dwell_complete(p, s, force, p[PARAMS.resume_dwell]):
-            phase = s[STATE.resume_phase]
-            go(s, int(s[STATE.paused_from]))
-            s[STATE.phase] = phase
-        elif elapsed >= p[PARAMS.pause_timeout]:
-            fail(s, REASON_PAUSE_TIMEOUT)
+            s[s_at + STATE.dwell] = 0.0
+        elif dwell_complete(p, s, force, p[p_at + PARAMS.resume_dwell], p_at, s_at):
+            phase = s[s_at + STATE.resume_phase]
+            go(s, int(s[s_at + STATE.paused_from]), s_at)
+            s[s_at + STATE.phase] = phase
+        elif elapsed >= p[p_at + PARAMS.pause_timeout]:
+            fail(s, REASON_PAUSE_TIMEOUT, s_at)
     elif step == RELEASE:
-        if cutter_at(p, s, cutter):
-            s[STATE.released] = 1.0
-            s[STATE.control] = POSITION_CONTROL
-            s[STATE.reference] = position
+        if cutter_at(p, s, cutter, p_at, s_at):
+            s[s_at + STATE.released] = 1.0
+            s[s_at + STATE.control] = POSITION_CONTROL
+            s[s_at + STATE.reference] = position
             # back to the standoff, or at least the standoff gap behind the membrane: the head
             # may have moved since the start, and the standoff can lie beyond the membrane now
-            s[STATE.test_target] = min(s[STATE.standoff], position - p[PARAMS.withdraw_distance])
-            go(s, WITHDRAW)
-        elif elapsed >= p[PARAMS.cutter_timeout]:
-            fail(s, REASON_CUTTER)
+            s[s_at + STATE.test_target] = min(
+                s[s_at + STATE.standoff], position - p[p_at + PARAMS.withdraw_distance]
+            )
+            go(s, WITHDRAW, s_at)
+        elif elapsed >= p[p_at + PARAMS.cutter_timeout]:
+            fail(s, REASON_CUTTER, s_at)
     elif step == WITHDRAW:
-        target = s[STATE.test_target]
-        s[STATE.reference] = ramp(s[STATE.reference], target, p[PARAMS.withdraw_step])
-        if abs(position - target) <= p[PARAMS.position_tolerance]:
-            s[STATE.success] = 0.0 if s[STATE.violation] != 0.0 else 1.0
-            go(s, DONE)
+        target = s[s_at + STATE.test_target]
+        s[s_at + STATE.reference] = ramp(
+            s[s_at + STATE.reference], target, p[p_at + PARAMS.withdraw_step]
+        )
+        if abs(position - target) <= p[p_at + PARAMS.position_tolerance]:
+            s[s_at + STATE.success] = 0.0 if s[s_at + STATE.violation] != 0.0 else 1.0
+            go(s, DONE, s_at)
 
-    step = int(s[STATE.step])
+    step = int(s[s_at + STATE.step])
     if engaged_step(step):
         # the tube's motion on the membrane, as the nominal membrane turns the force error
         # into it; x - d_hat would carry the Q-filter's lag (50 um at 0.2 Hz, Table 1)
-        relative = (force - s[STATE.setpoint]) / p[PARAMS.stiffness]
+        relative = (force - s[s_at + STATE.setpoint]) / p[p_at + PARAMS.stiffness]
         if (
-            abs(relative) > p[PARAMS.relative_motion_max]
-            or force < p[PARAMS.force_min]
-            or force > p[PARAMS.force_max]
+            abs(relative) > p[p_at + PARAMS.relative_motion_max]
+            or force < p[p_at + PARAMS.force_min]
+            or force > p[p_at + PARAMS.force_max]
         ):
             # past the pause's early warning: the incision or the insertion is compromised
-            s[STATE.violation] = 1.0
-            fail(s, REASON_CRITERIA)
+            s[s_at + STATE.violation] = 1.0
+            fail(s, REASON_CRITERIA, s_at)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def myringotomy(p: NDArray[np.float64], s: NDArray[np.float64], cutter: float) -> None:
+def myringotomy(
+    p: NDArray[np.float64], s: NDArray[np.float64], cutter: float, p_at: int = 0, s_at: int = 0
+) -> None:
     """Cutter out (phase 0), hold for the incision (1), back just inside the tube (2)."""
-    phase = int(s[STATE.phase])
+    phase = int(s[s_at + STATE.phase])
     if phase == 0:
-        s[STATE.cutter_target] = p[PARAMS.cutter_out]
-        if cutter_at(p, s, cutter):
-            next_phase(s)
-        elif s[STATE.phase_samples] >= p[PARAMS.cutter_timeout]:
-            fail(s, REASON_CUTTER)
+        s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_out]
+        if cutter_at(p, s, cutter, p_at, s_at):
+            next_phase(s, s_at)
+        elif s[s_at + STATE.phase_samples] >= p[p_at + PARAMS.cutter_timeout]:
+            fail(s, REASON_CUTTER, s_at)
     elif phase == 1:
-        if s[STATE.phase_samples] >= p[PARAMS.myringotomy_dwell]:
-            s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
-            next_phase(s)
-    elif cutter_at(p, s, cutter):
-        go(s, INSERTION_DWELL)
-    elif s[STATE.phase_samples] >= p[PARAMS.cutter_timeout]:
-        fail(s, REASON_CUTTER)
+        if s[s_at + STATE.phase_samples] >= p[p_at + PARAMS.myringotomy_dwell]:
+            s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_in_tube]
+            next_phase(s, s_at)
+    elif cutter_at(p, s, cutter, p_at, s_at):
+        go(s, INSERTION_DWELL, s_at)
+    elif s[s_at + STATE.phase_samples] >= p[p_at + PARAMS.cutter_timeout]:
+        fail(s, REASON_CUTTER, s_at)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def pause(p: NDArray[np.float64], s: NDArray[np.float64], step: int) -> None:
+def pause(
+    p: NDArray[np.float64], s: NDArray[np.float64], step: int, p_at: int = 0, s_at: int = 0
+) -> None:
     """Interrupt a step of (c)-(d) by the pause rule, or abort past ``max_pauses``."""
-    s[STATE.pauses] += 1.0
-    if s[STATE.pauses] > p[PARAMS.max_pauses]:
-        fail(s, REASON_TOO_MANY_PAUSES)
+    s[s_at + STATE.pauses] += 1.0
+    if s[s_at + STATE.pauses] > p[p_at + PARAMS.max_pauses]:
+        fail(s, REASON_TOO_MANY_PAUSES, s_at)
         return
     # an insertion resumes where it stopped; a myringotomy starts again from the cutter out
-    s[STATE.paused_from] = step
-    phase = s[STATE.phase] if step == INSERTION else 0.0
-    go(s, PAUSED)
-    s[STATE.resume_phase] = phase
-    s[STATE.cutter_target] = p[PARAMS.cutter_in_tube]
+    s[s_at + STATE.paused_from] = step
+    phase = s[s_at + STATE.phase] if step == INSERTION else 0.0
+    go(s, PAUSED, s_at)
+    s[s_at + STATE.resume_phase] = phase
+    s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_in_tube]

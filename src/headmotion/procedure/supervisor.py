@@ -2,8 +2,9 @@
 
 It sits between the sensors and the controller, and between the controller and the stage.
 
-**Screening** (:func:`screen_sample`), before the controller runs. A sample that fails is
-*rejected*: the controller is not stepped with it and the previous command is held.
+**Screening** (:func:`screen_force`, :func:`screen_position`, :func:`screen_timing`), before
+the controller runs. A sample that fails is *rejected*: the controller is not stepped with it
+and the previous command is held.
 
 * force reading missing (dropout), not finite, or beyond the sensor's range;
 * force *innovation*: the reading against its one-step prediction from the accepted history.
@@ -122,16 +123,6 @@ TRIPS = (
     | ALARM.retract_timeout
 )
 """Alarms that end normal operation: the rule then chooses the safe state."""
-REJECTS = (
-    ALARM.force_nonfinite
-    | ALARM.force_range
-    | ALARM.force_outlier
-    | ALARM.force_missing
-    | ALARM.position_invalid
-    | ALARM.encoder_jump
-    | ALARM.overrun
-)
-"""Alarms whose sample is rejected: it never reaches the controller."""
 
 
 def alarm_names(bits: int) -> list[str]:
@@ -277,19 +268,29 @@ class Supervisor:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def innovation_threshold(p: NDArray[np.float64], s: NDArray[np.float64], steps: int) -> float:
+def innovation_threshold(
+    p: NDArray[np.float64], s: NDArray[np.float64], steps: int, p_at: int = 0, s_at: int = 0
+) -> float:
     """How far a reading may lie from a ``steps``-ahead linear prediction, N.
 
     The prediction ``F1 + steps (F1 - F0)`` from two noisy readings has the noise variance
     ``(1 + (1 + steps)^2 + steps^2) sigma^2`` on top of the new reading's own.
     """
     factor = math.sqrt(1.0 + (1.0 + steps) ** 2 + steps * steps)
-    return max(p[PARAMS.innovation_floor], p[PARAMS.innovation_sigmas] * s[STATE.noise] * factor)
+    return max(
+        p[p_at + PARAMS.innovation_floor],
+        p[p_at + PARAMS.innovation_sigmas] * s[s_at + STATE.noise] * factor,
+    )
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def screen_force(
-    p: NDArray[np.float64], s: NDArray[np.float64], reading: float, valid: bool
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    reading: float,
+    valid: bool,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> int:
     """Screen one force reading; updates the history. Returns the alarm bits raised."""
     alarms = 0
@@ -298,67 +299,75 @@ def screen_force(
         alarms |= ALARM.force_missing
     elif not math.isfinite(reading):
         alarms |= ALARM.force_nonfinite
-    elif abs(reading) > p[PARAMS.sensor_range]:
+    elif abs(reading) > p[p_at + PARAMS.sensor_range]:
         alarms |= ALARM.force_range
     else:
-        if p[PARAMS.stuck_detection] != 0.0 and reading == s[STATE.raw_previous]:
-            s[STATE.stuck_count] += 1.0
+        if p[p_at + PARAMS.stuck_detection] != 0.0 and reading == s[s_at + STATE.raw_previous]:
+            s[s_at + STATE.stuck_count] += 1.0
         else:
-            s[STATE.stuck_count] = 1.0
-        s[STATE.raw_previous] = reading
-        tared = reading - s[STATE.tare]
-        if s[STATE.stuck_count] >= p[PARAMS.stuck_samples]:
+            s[s_at + STATE.stuck_count] = 1.0
+        s[s_at + STATE.raw_previous] = reading
+        tared = reading - s[s_at + STATE.tare]
+        if s[s_at + STATE.stuck_count] >= p[p_at + PARAMS.stuck_samples]:
             alarms |= ALARM.force_stuck
-        elif s[STATE.history] >= 2.0:
-            steps = int(s[STATE.suspect]) + 1
-            slope = s[STATE.force] - s[STATE.force_previous]
-            innovation = tared - (s[STATE.force] + steps * slope)
-            zero_band = innovation_threshold(p, s, 1)
+        elif s[s_at + STATE.history] >= 2.0:
+            steps = int(s[s_at + STATE.suspect]) + 1
+            slope = s[s_at + STATE.force] - s[s_at + STATE.force_previous]
+            innovation = tared - (s[s_at + STATE.force] + steps * slope)
+            zero_band = innovation_threshold(p, s, 1, p_at, s_at)
             if steps == 1:
                 off = abs(innovation) > zero_band
             else:  # still off the same prediction, the same way, by half the first jump
-                first = s[STATE.suspect_innovation]
+                first = s[s_at + STATE.suspect_innovation]
                 off = innovation * first > 0.0 and abs(innovation) > 0.5 * abs(first)
-            velocity = (s[STATE.position] - s[STATE.position_previous]) / p[PARAMS.period]
-            if off and abs(tared) <= zero_band and velocity <= -p[PARAMS.separation_speed]:
+            velocity = (s[s_at + STATE.position] - s[s_at + STATE.position_previous]) / p[
+                p_at + PARAMS.period
+            ]
+            if off and abs(tared) <= zero_band and velocity <= -p[p_at + PARAMS.separation_speed]:
                 # the tube left the membrane: a viscoelastic membrane lags a fast withdrawal,
                 # so the force falls to zero at once; the slope before it means nothing now
                 off = False
-                s[STATE.history] = 0.0
+                s[s_at + STATE.history] = 0.0
             if off:
                 if steps == 1:
-                    s[STATE.suspect_innovation] = innovation
+                    s[s_at + STATE.suspect_innovation] = innovation
                     alarms |= ALARM.force_outlier
                 else:
                     alarms |= ALARM.force_step
-                s[STATE.suspect] = steps
+                s[s_at + STATE.suspect] = steps
             else:
                 accepted = True
         else:
             accepted = True
         if accepted:
-            s[STATE.suspect] = 0.0
-            if s[STATE.history] >= 1.0:
-                rate = (tared - s[STATE.force]) / p[PARAMS.period]
-                pole = p[PARAMS.rate_filter]
-                s[STATE.force_rate] = pole * s[STATE.force_rate] + (1.0 - pole) * rate
+            s[s_at + STATE.suspect] = 0.0
+            if s[s_at + STATE.history] >= 1.0:
+                rate = (tared - s[s_at + STATE.force]) / p[p_at + PARAMS.period]
+                pole = p[p_at + PARAMS.rate_filter]
+                s[s_at + STATE.force_rate] = pole * s[s_at + STATE.force_rate] + (1.0 - pole) * rate
             else:
-                s[STATE.force_rate] = 0.0
-            s[STATE.force_previous] = s[STATE.force]
-            s[STATE.force] = tared
-            s[STATE.history] = min(s[STATE.history] + 1.0, 2.0)
+                s[s_at + STATE.force_rate] = 0.0
+            s[s_at + STATE.force_previous] = s[s_at + STATE.force]
+            s[s_at + STATE.force] = tared
+            s[s_at + STATE.history] = min(s[s_at + STATE.history] + 1.0, 2.0)
     if accepted:
-        s[STATE.missing_force] = 0.0
+        s[s_at + STATE.missing_force] = 0.0
     else:
-        s[STATE.missing_force] += 1.0
-        if s[STATE.missing_force] > p[PARAMS.max_missing]:
+        s[s_at + STATE.missing_force] += 1.0
+        if s[s_at + STATE.missing_force] > p[p_at + PARAMS.max_missing]:
             alarms |= ALARM.force_lost
     return alarms
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def screen_position(
-    p: NDArray[np.float64], s: NDArray[np.float64], reading: float, valid: bool, period: float
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    reading: float,
+    valid: bool,
+    period: float,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> int:
     """Screen one encoder reading; a jump re-anchors the history. Returns the alarm bits.
 
@@ -367,99 +376,118 @@ def screen_position(
     """
     alarms = 0
     accepted = False
-    periods = max(period / p[PARAMS.period], 1.0) if math.isfinite(period) else 1.0
+    periods = max(period / p[p_at + PARAMS.period], 1.0) if math.isfinite(period) else 1.0
     if not valid or not math.isfinite(reading):
         alarms |= ALARM.position_invalid
     elif (
-        s[STATE.position_seen] != 0.0
-        and abs(reading - s[STATE.position]) > p[PARAMS.encoder_jump] * periods
+        s[s_at + STATE.position_seen] != 0.0
+        and abs(reading - s[s_at + STATE.position]) > p[p_at + PARAMS.encoder_jump] * periods
     ):
         # the stage cannot move that far in one sample: the reading is rejected, and the next
         # ones are judged against it, so a lasting offset is caught once, not forever
         alarms |= ALARM.encoder_jump
-        s[STATE.position] = reading
-        s[STATE.position_previous] = reading
-        s[STATE.rebase] = 1.0
+        s[s_at + STATE.position] = reading
+        s[s_at + STATE.position_previous] = reading
+        s[s_at + STATE.rebase] = 1.0
     else:
         accepted = True
-        s[STATE.position_previous] = s[STATE.position] if s[STATE.position_seen] else reading
-        s[STATE.position] = reading
-        s[STATE.position_seen] = 1.0
+        s[s_at + STATE.position_previous] = (
+            s[s_at + STATE.position] if s[s_at + STATE.position_seen] else reading
+        )
+        s[s_at + STATE.position] = reading
+        s[s_at + STATE.position_seen] = 1.0
     if accepted:
-        s[STATE.missing_position] = 0.0
+        s[s_at + STATE.missing_position] = 0.0
     else:
-        s[STATE.missing_position] += 1.0
-        if s[STATE.missing_position] > p[PARAMS.max_missing]:
+        s[s_at + STATE.missing_position] += 1.0
+        if s[s_at + STATE.missing_position] > p[p_at + PARAMS.max_missing]:
             alarms |= ALARM.position_lost
     return alarms
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def screen_timing(p: NDArray[np.float64], s: NDArray[np.float64], period: float) -> int:
+def screen_timing(
+    p: NDArray[np.float64], s: NDArray[np.float64], period: float, p_at: int = 0, s_at: int = 0
+) -> int:
     """Check the time since the previous sample. Returns the alarm bits raised."""
     alarms = 0
-    if s[STATE.window_left] > 0.0:
-        s[STATE.window_left] -= 1.0
+    if s[s_at + STATE.window_left] > 0.0:
+        s[s_at + STATE.window_left] -= 1.0
     else:
-        s[STATE.overruns] = 0.0
-    if not period <= p[PARAMS.overrun_period]:  # NaN counts as late
+        s[s_at + STATE.overruns] = 0.0
+    if not period <= p[p_at + PARAMS.overrun_period]:  # NaN counts as late
         alarms |= ALARM.overrun
-        if s[STATE.overruns] == 0.0:
-            s[STATE.window_left] = p[PARAMS.overrun_window]
-        s[STATE.overruns] += 1.0
-        if s[STATE.overruns] >= p[PARAMS.max_overruns] or not period <= p[PARAMS.max_gap]:
+        if s[s_at + STATE.overruns] == 0.0:
+            s[s_at + STATE.window_left] = p[p_at + PARAMS.overrun_window]
+        s[s_at + STATE.overruns] += 1.0
+        if (
+            s[s_at + STATE.overruns] >= p[p_at + PARAMS.max_overruns]
+            or not period <= p[p_at + PARAMS.max_gap]
+        ):
             alarms |= ALARM.timing_lost
     return alarms
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def watch_loop(
-    p: NDArray[np.float64], s: NDArray[np.float64], setpoint: float, compensating: bool
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    setpoint: float,
+    compensating: bool,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> int:
     """Force trip, contact lost and the loop not following the head. Returns the alarm bits."""
     alarms = 0
-    force = s[STATE.force]
+    force = s[s_at + STATE.force]
     # trip on the force where it is heading: a startle toward the device raises the force
     # faster than a trip on its present value could leave time to back away
-    heading = force + max(s[STATE.force_rate], 0.0) * p[PARAMS.trip_horizon]
-    if heading > p[PARAMS.trip_force]:
+    heading = force + max(s[s_at + STATE.force_rate], 0.0) * p[p_at + PARAMS.trip_horizon]
+    if heading > p[p_at + PARAMS.trip_force]:
         alarms |= ALARM.force_trip
     if compensating:
-        s[STATE.low_force] = s[STATE.low_force] + 1.0 if force < p[PARAMS.contact_min] else 0.0
-        if s[STATE.low_force] >= p[PARAMS.contact_lost_samples]:
+        s[s_at + STATE.low_force] = (
+            s[s_at + STATE.low_force] + 1.0 if force < p[p_at + PARAMS.contact_min] else 0.0
+        )
+        if s[s_at + STATE.low_force] >= p[p_at + PARAMS.contact_lost_samples]:
             alarms |= ALARM.contact_lost
-        off = abs(force - setpoint) > p[PARAMS.follow_band]
-        s[STATE.off_band] = s[STATE.off_band] + 1.0 if off else 0.0
-        if s[STATE.off_band] >= p[PARAMS.follow_samples]:
+        off = abs(force - setpoint) > p[p_at + PARAMS.follow_band]
+        s[s_at + STATE.off_band] = s[s_at + STATE.off_band] + 1.0 if off else 0.0
+        if s[s_at + STATE.off_band] >= p[p_at + PARAMS.follow_samples]:
             alarms |= ALARM.motion_excess
     else:
-        s[STATE.low_force] = 0.0
-        s[STATE.off_band] = 0.0
+        s[s_at + STATE.low_force] = 0.0
+        s[s_at + STATE.off_band] = 0.0
     return alarms
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def guard_command(p: NDArray[np.float64], s: NDArray[np.float64], command: float) -> int:
+def guard_command(
+    p: NDArray[np.float64], s: NDArray[np.float64], command: float, p_at: int = 0, s_at: int = 0
+) -> int:
     """Saturation and stall, for the command about to be sent. Returns the alarm bits raised."""
     alarms = 0
     magnitude = abs(command)
-    s[STATE.saturated] = s[STATE.saturated] + 1.0 if magnitude >= p[PARAMS.command_limit] else 0.0
-    if s[STATE.saturated] >= p[PARAMS.saturation_samples]:
+    s[s_at + STATE.saturated] = (
+        s[s_at + STATE.saturated] + 1.0 if magnitude >= p[p_at + PARAMS.command_limit] else 0.0
+    )
+    if s[s_at + STATE.saturated] >= p[p_at + PARAMS.saturation_samples]:
         alarms |= ALARM.saturation
-    if magnitude > p[PARAMS.stall_voltage]:
+    if magnitude > p[p_at + PARAMS.stall_voltage]:
         if (
-            s[STATE.stall_count] == 0.0
-            or abs(s[STATE.position] - s[STATE.stall_anchor]) > p[PARAMS.stall_motion]
+            s[s_at + STATE.stall_count] == 0.0
+            or abs(s[s_at + STATE.position] - s[s_at + STATE.stall_anchor])
+            > p[p_at + PARAMS.stall_motion]
         ):
-            s[STATE.stall_anchor] = s[STATE.position]
-            s[STATE.stall_count] = 1.0
+            s[s_at + STATE.stall_anchor] = s[s_at + STATE.position]
+            s[s_at + STATE.stall_count] = 1.0
         else:
-            s[STATE.stall_count] += 1.0
-            if s[STATE.stall_count] >= p[PARAMS.stall_samples]:
+            s[s_at + STATE.stall_count] += 1.0
+            if s[s_at + STATE.stall_count] >= p[p_at + PARAMS.stall_samples]:
                 alarms |= ALARM.stall
     else:
-        s[STATE.stall_count] = 0.0
-    s[STATE.command] = command
+        s[s_at + STATE.stall_count] = 0.0
+    s[s_at + STATE.command] = command
     return alarms
 
 
@@ -478,26 +506,31 @@ def safe_state_for(latched: int, in_contact: bool) -> int:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def force_known(s: NDArray[np.float64]) -> bool:
+def force_known(s: NDArray[np.float64], s_at: int = 0) -> bool:
     """Whether the supervisor still trusts the force reading."""
-    return not int(s[STATE.latched]) & FORCE_UNKNOWN
+    return not int(s[s_at + STATE.latched]) & FORCE_UNKNOWN
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def enter_safe_state(s: NDArray[np.float64], mode: int, cause: int) -> None:
+def enter_safe_state(s: NDArray[np.float64], mode: int, cause: int, s_at: int = 0) -> None:
     """Move to ``mode`` if it is more severe than the present one; starts a fresh retract."""
-    if mode <= s[STATE.mode]:
+    if mode <= s[s_at + STATE.mode]:
         return
-    s[STATE.mode] = mode
-    s[STATE.cause] = int(s[STATE.cause]) | cause
-    s[STATE.hold_reference] = s[STATE.position]
-    s[STATE.retract_started] = 0.0
-    s[STATE.retract_elapsed] = 0.0
+    s[s_at + STATE.mode] = mode
+    s[s_at + STATE.cause] = int(s[s_at + STATE.cause]) | cause
+    s[s_at + STATE.hold_reference] = s[s_at + STATE.position]
+    s[s_at + STATE.retract_started] = 0.0
+    s[s_at + STATE.retract_elapsed] = 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def retract_reference(
-    p: NDArray[np.float64], s: NDArray[np.float64], estimate: float, follow: bool
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    estimate: float,
+    follow: bool,
+    p_at: int = 0,
+    s_at: int = 0,
 ) -> float:
     """Advance RETRACT's position reference by one sample and return it (mm).
 
@@ -507,68 +540,72 @@ def retract_reference(
     Its target is ``retract_distance`` behind the start, pushed further back while contact
     remains, never beyond the travel.
     """
-    if s[STATE.retract_started] == 0.0:
-        s[STATE.retract_started] = 1.0
-        s[STATE.retract_reference] = s[STATE.position]
-        s[STATE.retract_target] = s[STATE.position] - p[PARAMS.retract_distance]
-        s[STATE.retract_estimate] = estimate
-    reference = s[STATE.retract_reference]
-    target = s[STATE.retract_target]
+    if s[s_at + STATE.retract_started] == 0.0:
+        s[s_at + STATE.retract_started] = 1.0
+        s[s_at + STATE.retract_reference] = s[s_at + STATE.position]
+        s[s_at + STATE.retract_target] = (
+            s[s_at + STATE.position] - p[p_at + PARAMS.retract_distance]
+        )
+        s[s_at + STATE.retract_estimate] = estimate
+    reference = s[s_at + STATE.retract_reference]
+    target = s[s_at + STATE.retract_target]
     if follow:
-        shift = estimate - s[STATE.retract_estimate]
+        shift = estimate - s[s_at + STATE.retract_estimate]
         reference += shift
         target += shift
-        if reference - p[PARAMS.retract_step] < target + p[PARAMS.retract_step]:
-            target = reference - p[PARAMS.retract_distance]  # still touching: go on back
-    s[STATE.retract_estimate] = estimate
-    target = max(target, p[PARAMS.travel_min])
-    reference = max(reference - p[PARAMS.retract_step], target)
-    s[STATE.retract_reference] = reference
-    s[STATE.retract_target] = target
-    s[STATE.retract_elapsed] += 1.0
+        if reference - p[p_at + PARAMS.retract_step] < target + p[p_at + PARAMS.retract_step]:
+            target = reference - p[p_at + PARAMS.retract_distance]  # still touching: go on back
+    s[s_at + STATE.retract_estimate] = estimate
+    target = max(target, p[p_at + PARAMS.travel_min])
+    reference = max(reference - p[p_at + PARAMS.retract_step], target)
+    s[s_at + STATE.retract_reference] = reference
+    s[s_at + STATE.retract_target] = target
+    s[s_at + STATE.retract_elapsed] += 1.0
     return reference
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def retract_timed_out(p: NDArray[np.float64], s: NDArray[np.float64], in_contact: bool) -> bool:
+def retract_timed_out(
+    p: NDArray[np.float64], s: NDArray[np.float64], in_contact: bool, p_at: int = 0, s_at: int = 0
+) -> bool:
     """RETRACT has run its time short of its target, and disabling is the better choice.
 
     While the force is known and the tube is still on the membrane, RETRACT goes on trying
     (a stalled drive may recover): an unpowered USM holds, so disabling it against a head
     that moves would be worse.
     """
-    if force_known(s) and in_contact:
+    if force_known(s, s_at) and in_contact:
         return False
-    unfinished = s[STATE.retract_reference] > s[STATE.retract_target]
-    return unfinished and s[STATE.retract_elapsed] >= p[PARAMS.retract_timeout]
+    unfinished = s[s_at + STATE.retract_reference] > s[s_at + STATE.retract_target]
+    return unfinished and s[s_at + STATE.retract_elapsed] >= p[p_at + PARAMS.retract_timeout]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def apply_self_test(s: NDArray[np.float64], force_zero: float, noise: float) -> None:
+def apply_self_test(s: NDArray[np.float64], force_zero: float, noise: float, s_at: int = 0) -> None:
     """Take the self-test's force zero (tare) and noise (the innovation threshold's scale).
 
     The accepted history is shifted by the new tare, so the innovation stays continuous.
     """
-    shift = force_zero - s[STATE.tare]
-    s[STATE.tare] = force_zero
-    s[STATE.force] -= shift
-    s[STATE.force_previous] -= shift
-    s[STATE.noise] = noise
+    shift = force_zero - s[s_at + STATE.tare]
+    s[s_at + STATE.tare] = force_zero
+    s[s_at + STATE.force] -= shift
+    s[s_at + STATE.force_previous] -= shift
+    s[s_at + STATE.noise] = noise
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def rearm(s: NDArray[np.float64], blocking: int) -> bool:
+def rearm(s: NDArray[np.float64], blocking: int, s_at: int = 0) -> bool:
     """Return to ARMED on an explicit request, unless a trip condition is present now."""
-    if s[STATE.mode] == ARMED or blocking & TRIPS:
+    if s[s_at + STATE.mode] == ARMED or blocking & TRIPS:
         return False
-    s[STATE.mode] = ARMED
-    s[STATE.latched] = 0.0
-    s[STATE.cause] = 0.0
-    s[STATE.suspect] = 0.0
-    s[STATE.history] = 0.0
-    s[STATE.saturated] = 0.0
-    s[STATE.stall_count] = 0.0
-    s[STATE.overruns] = 0.0
+    s[s_at + STATE.mode] = ARMED
+    s[s_at + STATE.latched] = 0.0
+    s[s_at + STATE.cause] = 0.0
+    s[s_at + STATE.suspect] = 0.0
+    s[s_at + STATE.history] = 0.0
+    s[s_at + STATE.saturated] = 0.0
+    s[s_at + STATE.stall_count] = 0.0
+    s[s_at + STATE.overruns] = 0.0
     return True
 
 

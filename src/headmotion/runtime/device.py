@@ -14,13 +14,13 @@ Implementations:
 
 * :class:`UdpDevice` speaks the wire protocol of :mod:`headmotion.runtime.protocol` to a
   device (a rig's firmware, or ``headmotion device-sim``);
-* :class:`SimDevice` runs the simulated rig in process, one period per read, for tests;
-* :class:`ReplayDevice` plays recorded readings back, to check the controller against a log.
+* the simulated devices, in :mod:`headmotion.runtime.devicesim`: ``SimDevice`` runs the
+  simulated plant in process, and ``ReplayDevice`` plays recorded readings back. They live
+  there so that this module, the real link, needs nothing of the simulator.
 """
 
 from __future__ import annotations
 
-import math
 import socket
 import time
 from abc import ABC, abstractmethod
@@ -29,15 +29,9 @@ from typing import Any
 from urllib.parse import urlparse
 
 import numpy as np
-from numpy.typing import NDArray
 
-from headmotion.config import Config
 from headmotion.errors import UserError
-from headmotion.plant.faults import Fault
-from headmotion.plant.head import HeadMotion
-from headmotion.plant.noise import stream_key
 from headmotion.runtime import protocol as wire
-from headmotion.sim.rig import RigArrays, RigScratch, rig_period
 
 FIELD = wire.FIELD
 MAX_DATAGRAMS_PER_READ = 32
@@ -178,6 +172,7 @@ class UdpDevice(Device):
         self._socket: socket.socket | None = None
         self._rx, self._rx_words = wire.packet_buffer()
         self._tx, self._tx_words = wire.packet_buffer()
+        self._tx_fields = np.zeros(wire.N_FIELDS)
         self._fields = np.zeros(wire.N_FIELDS)
         self._expected = -1  # the seq of the sample that answers the last command
         self._unanswered = np.full(LATE_WINDOW, -1, dtype=np.int64)  # commands not answered
@@ -232,13 +227,8 @@ class UdpDevice(Device):
         period_ns = round(self.control_period_s * 1e9)
         give_up = time.monotonic_ns() + round(self.answer_timeout_s * 1e9)
         while time.monotonic_ns() < give_up:
-            self._send(
-                int(
-                    wire.encode(
-                        self._tx, self._tx_words, wire.HELLO, 0, self._now(), period_ns, 0, 0, 0
-                    )
-                )
-            )
+            hello = wire.packet_fields(wire.HELLO, 0, self._now(), period_ns, out=self._tx_fields)
+            self._send(int(wire.encode(self._tx, self._tx_words, hello)))
             wait_until = min(give_up, time.monotonic_ns() + 100_000_000)
             while (n := self._receive(wait_until)) >= 0:
                 if self._decode(n) == wire.OK and self._fields[FIELD.kind] == wire.HELLO:
@@ -288,9 +278,7 @@ class UdpDevice(Device):
             self._unanswered[self._expected % len(self._unanswered)] = self._expected
             self.counts.lost += 1
         self._expected = seq & 0xFFFFFFFF
-        n = wire.encode(
-            self._tx,
-            self._tx_words,
+        fields = wire.packet_fields(
             wire.COMMAND,
             seq,
             self._now(),
@@ -298,139 +286,12 @@ class UdpDevice(Device):
             cutter_target_mm,
             0.0,
             wire.ENABLE if enable else 0,
+            out=self._tx_fields,
         )
+        n = wire.encode(self._tx, self._tx_words, fields)
         self._send(int(n))
 
     def close(self) -> None:
         if self._socket is not None:
             self._socket.close()
             self._socket = None
-
-
-class SimDevice(Device):
-    """The simulated rig in process: each ``read`` advances one period with the last command.
-
-    The rig is the one the procedure kernel and ``device-sim`` run (:mod:`headmotion.sim.rig`),
-    so a run against a ``SimDevice`` reproduces the batch simulator sample for sample.
-    """
-
-    def __init__(
-        self,
-        config: Config,
-        head_motion: HeadMotion,
-        faults: list[Fault] | tuple[Fault, ...] = (),
-        seed: int | None = None,
-    ) -> None:
-        super().__init__(config.simulation.control_period_s)
-        self.rig = RigArrays.build(config, head_motion, faults, seed)
-        self.scratch = RigScratch.for_program(self.rig.plant_p, self.rig.head_p)
-        self.key = stream_key(self.rig.seed)
-        self.k = 0
-        self.command = 0.0
-        self.cutter_target = config.cutter.in_tube_mm
-        self.out = np.zeros(5)
-        self.truth: dict[str, float] = {}
-
-    def open(self) -> None:
-        self.k = 0
-
-    def read(self, deadline_ns: int) -> bool:
-        s = self.rig
-        rig_period(
-            s.plant_p,
-            s.plant_s,
-            s.cutter_p,
-            s.cutter_s,
-            s.head_p,
-            s.head_samples,
-            s.fault_p,
-            s.fault_s,
-            self.scratch.phasor,
-            self.scratch.rotation,
-            self.scratch.loads,
-            self.key,
-            self.k,
-            self.command,
-            self.cutter_target,
-            self.out,
-        )
-        head, true_force, reading, valid, position = self.out
-        self.sample[FIELD.kind] = wire.SAMPLE
-        self.sample[FIELD.seq] = self.k
-        self.sample[FIELD.time_ns] = round(self.k * self.control_period_s * 1e9)
-        self.sample[FIELD.a] = position
-        self.sample[FIELD.b] = reading
-        self.sample[FIELD.c] = s.cutter_s[0]
-        flags = wire.POSITION_VALID | wire.DRIVE_ENABLED
-        self.sample[FIELD.flags] = flags | (wire.FORCE_VALID if valid else 0)
-        self.truth = {"head_mm": head, "force_n": true_force}
-        self.k += 1
-        self.counts.received += 1
-        self.counts.used += 1
-        return True
-
-    def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
-        self.command = stage_v if enable else 0.0
-        self.cutter_target = cutter_target_mm
-        self.seq = seq
-
-
-class ReplayDevice(Device):
-    """Recorded readings played back, one per read; the commands it gets are kept.
-
-    Parameters
-    ----------
-    time_s, position_mm, force_n, force_valid, cutter_mm
-        One entry per sample, as the device sent them.
-    lead
-        Reads answered before the record starts (the runtime's pairing and synchronising
-        exchanges): they repeat the first sample, one period apart, ending one period before
-        it, so the record's first sample is the first the controller sees.
-
-    ``commands[j]`` is the stage command (V; 0 with the drive disabled) written after sample
-    ``j`` was read: the controller's answer to it.
-    """
-
-    def __init__(
-        self,
-        control_period_s: float,
-        time_s: NDArray[np.float64],
-        position_mm: NDArray[np.float64],
-        force_n: NDArray[np.float64],
-        force_valid: NDArray[np.float64],
-        cutter_mm: NDArray[np.float64],
-        lead: int = 0,
-    ) -> None:
-        super().__init__(control_period_s)
-        self.rows = np.column_stack([time_s, position_mm, force_n, force_valid, cutter_mm])
-        self.commands = np.full(len(self.rows), math.nan)
-        self.lead = lead
-        self.k = 0
-
-    def open(self) -> None:
-        self.k = 0
-
-    def read(self, deadline_ns: int) -> bool:
-        row = self.k - self.lead
-        if row >= len(self.rows):
-            return False  # the record has ended: the device is silent
-        t, position, force, valid, cutter = self.rows[max(row, 0)]
-        if row < 0:
-            t += row * self.control_period_s  # the lead ends one period before it
-        self.sample[FIELD.kind] = wire.SAMPLE
-        self.sample[FIELD.seq] = self.k
-        self.sample[FIELD.time_ns] = round(t * 1e9)
-        self.sample[FIELD.a] = position
-        self.sample[FIELD.b] = force
-        self.sample[FIELD.c] = cutter
-        flags = wire.POSITION_VALID | wire.DRIVE_ENABLED
-        self.sample[FIELD.flags] = flags | (wire.FORCE_VALID if valid else 0)
-        self.k += 1
-        self.counts.received += 1
-        self.counts.used += 1
-        return True
-
-    def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
-        row = self.k - 1 - self.lead  # the sample this command answers
-        if 0 <= row < len(self.commands):
-            self.commands[row] = stage_v if enable else 0.0

@@ -1,7 +1,16 @@
-"""``headmotion device-sim``: the simulated rig, served in real time over the wire protocol.
+"""The simulated devices: ``headmotion device-sim`` over the wire, and two in-process devices.
 
-It is the device side of a bench run, in its own process: the stage, membrane, head motion,
-sensors and cutter of :mod:`headmotion.sim.rig` (the simulator's compiled plant). Each valid
+* :class:`DeviceSim` (``headmotion device-sim``) serves the simulated plant in real time over
+  the wire protocol;
+* :class:`SimDevice` runs the same plant in process, one period per read, for tests;
+* :class:`ReplayDevice` plays recorded readings back, to check the controller against a log.
+
+The plant is the simulator's own (:mod:`headmotion.sim.plant`, through
+:func:`~headmotion.sim.plant.plant_period`), so a run against a simulated device reproduces
+the procedure kernel sample for sample.
+
+``DeviceSim`` is the device side of a bench run, in its own process: the stage, membrane, head
+motion, sensors and cutter of the simulator's compiled plant. Each valid
 COMMAND from the controller it paired with advances the rig one control period (more when it
 came a whole period late: the drive held the previous command through the ticks it missed) and
 is answered with the next SAMPLE.
@@ -37,26 +46,64 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from headmotion.config import Config
 from headmotion.plant import faults as fault_kinds
-from headmotion.plant import stage
 from headmotion.plant.faults import Fault
 from headmotion.plant.head import HeadMotion
 from headmotion.plant.noise import stream_key
 from headmotion.runtime import protocol as wire
-from headmotion.runtime.device import PacketCounts
-from headmotion.sim import kernel
-from headmotion.sim.rig import RigArrays, RigScratch, rig_period
+from headmotion.runtime.device import Device, PacketCounts
+from headmotion.sim import plant
+from headmotion.sim.plant import PlantArrays, plant_period
 
 FIELD = wire.FIELD
 MAX_DATAGRAMS_PER_WAKE = 64
 
 
 def print_json(event: dict[str, Any]) -> None:
-    """One JSON object per line on stdout, flushed."""
+    """One JSON object per line on stdout, flushed.
+
+    Parameters
+    ----------
+    event
+        The object.
+    """
     sys.stdout.write(json.dumps(event) + "\n")
     sys.stdout.flush()
+
+
+def device_plant(
+    config: Config,
+    head_motion: HeadMotion,
+    fault_list: list[Fault] | tuple[Fault, ...] = (),
+    seed: int | None = None,
+) -> tuple[PlantArrays, np.uint64]:
+    """The plant of a simulated device, as the procedure kernel starts it, and its noise key.
+
+    Parameters
+    ----------
+    config
+        The configuration.
+    head_motion
+        The membrane motion d(t).
+    fault_list
+        Device-side faults to inject.
+    seed
+        Noise seed; defaults to ``config.simulation.seed``.
+
+    Returns
+    -------
+    plant, key
+        The plant at rest ``procedure.initial_gap_mm`` short of the membrane, the cutter in
+        the tube, and the key of its noise stream.
+    """
+    head0 = float(head_motion.position(np.zeros(1))[0])
+    rig = plant.build_plant(
+        config, head_motion, head0 - config.procedure.initial_gap_mm, 0.0, fault_list
+    )
+    return rig, stream_key(config.simulation.seed if seed is None else seed)
 
 
 class DeviceSim:
@@ -90,9 +137,7 @@ class DeviceSim:
     ) -> None:
         self.config = config
         self.spin = spin
-        self.rig = RigArrays.build(config, head_motion, fault_list, seed)
-        self.scratch = RigScratch.for_program(self.rig.plant_p, self.rig.head_p)
-        self.noise_key = stream_key(self.rig.seed)
+        self.rig, self.noise_key = device_plant(config, head_motion, fault_list, seed)
         self.key = key
         self.report = report
         self.period_ns = round(config.simulation.control_period_s * 1e9)
@@ -106,7 +151,7 @@ class DeviceSim:
         self._rx, self._rx_words = wire.packet_buffer()
         self._tx, self._tx_words = wire.packet_buffer()
         self._fields = np.zeros(wire.N_FIELDS)
-        self._out = np.zeros(5)
+        self._tx_fields = np.zeros(wire.N_FIELDS)
         self.peer: tuple[str, int] | None = None
         self.command = 0.0
         self.cutter_target = config.cutter.in_tube_mm
@@ -126,30 +171,14 @@ class DeviceSim:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Compile (or load) the rig before listening, on copies: the first period is on time."""
+        """Compile (or load) the plant before listening, on copies: the first period is on
+        time."""
         rig = self.rig
-        scratch = RigScratch.for_program(rig.plant_p, rig.head_p)
-        rig_period(
-            rig.plant_p,
-            rig.plant_s.copy(),
-            rig.cutter_p,
-            rig.cutter_s.copy(),
-            rig.head_p,
-            rig.head_samples,
-            rig.fault_p,
-            rig.fault_s.copy(),
-            scratch.phasor,
-            scratch.rotation,
-            scratch.loads,
-            self.noise_key,
-            0,
-            0.0,
-            self.cutter_target,
-            np.zeros(5),
-        )
+        plant_period(rig.params, rig.state.copy(), rig.head_samples, self.noise_key, 0, 0.0, 0.0)
         wire.decode(self._rx, self._rx_words, 0, False, self._fields)
-        wire.encode(self._tx, self._tx_words, wire.HELLO, 0, 0, 0.0, 0.0, 0.0, 0)
-        fault_kinds.late_steps(rig.fault_p, 0, self.config.simulation.control_period_s)
+        wire.encode(self._tx, self._tx_words, wire.packet_fields(wire.HELLO, out=self._tx_fields))
+        ts = self.config.simulation.control_period_s
+        fault_kinds.late_steps(rig.params, 0, ts, plant.PARAMS.faults)
 
     def _send(self, n: int) -> None:
         if self.peer is None:
@@ -241,10 +270,8 @@ class DeviceSim:
         self._answer_hello()
 
     def _answer_hello(self) -> None:
-        n = wire.encode(
-            self._tx, self._tx_words, wire.HELLO, 0, self._now(), self.period_ns, 0, 0, 0
-        )
-        self._send(int(n))
+        hello = wire.packet_fields(wire.HELLO, 0, self._now(), self.period_ns, out=self._tx_fields)
+        self._send(int(wire.encode(self._tx, self._tx_words, hello)))
 
     def _take_command(self) -> None:
         stage_v = float(self._fields[FIELD.a])
@@ -283,10 +310,13 @@ class DeviceSim:
         self.schedule_ns += (held + 1) * self.period_ns
         for _ in range(held):
             self._period(self.applied)
-        self.applied = self._drive(float(self.rig.plant_s[kernel.STAGE_STATE + stage.X]), now)
+        self.applied = self._drive(float(self.rig.state[plant.POSITION]), now)
         late = int(
             fault_kinds.late_steps(
-                self.rig.fault_p, self.k, self.config.simulation.control_period_s
+                self.rig.params,
+                self.k,
+                self.config.simulation.control_period_s,
+                plant.PARAMS.faults,
             )
         )
         if late > 0:
@@ -328,25 +358,16 @@ class DeviceSim:
         return -self.config.runtime.watchdog_retract_v
 
     def _period(self, command: float) -> None:
-        """Advance the rig one control period with ``command`` and sense the next sample."""
-        rig, scratch = self.rig, self.scratch
-        rig_period(
-            rig.plant_p,
-            rig.plant_s,
-            rig.cutter_p,
-            rig.cutter_s,
-            rig.head_p,
+        """Advance the plant one control period with ``command`` and sense the next sample."""
+        rig = self.rig
+        plant_period(
+            rig.params,
+            rig.state,
             rig.head_samples,
-            rig.fault_p,
-            rig.fault_s,
-            scratch.phasor,
-            scratch.rotation,
-            scratch.loads,
             self.noise_key,
             self.k,
             command,
             self.cutter_target,
-            self._out,
         )
         self.k += 1
 
@@ -354,23 +375,23 @@ class DeviceSim:
         """Send the latest sample as the answer to command ``seq``."""
         if self.k - 1 < self.hold_until:  # an overrun fault: this sample is not sent
             return
+        s = self.rig.state
         flags = wire.POSITION_VALID
-        flags |= wire.FORCE_VALID if self._out[3] != 0.0 else 0
+        flags |= wire.FORCE_VALID if s[plant.STATE.force_valid] != 0.0 else 0
         flags |= wire.DRIVE_ENABLED if (self.enable and not self.tripped) else 0
         flags |= wire.WATCHDOG_TRIPPED if self.tripped else 0
         flags |= wire.COMMAND_MISSED if missed else 0
-        n = wire.encode(
-            self._tx,
-            self._tx_words,
+        fields = wire.packet_fields(
             wire.SAMPLE,
             seq,
             (self.k - 1) * self.period_ns,  # the sampling instant on the rig's clock
-            self._out[4],
-            self._out[2],
-            self.rig.cutter_s[0],
+            s[plant.STATE.encoder_reading],
+            s[plant.STATE.force_reading],
+            s[plant.CUTTER],
             flags,
+            out=self._tx_fields,
         )
-        self._send(int(n))
+        self._send(int(wire.encode(self._tx, self._tx_words, fields)))
 
     def serve(self, duration_s: float | None = None) -> dict[str, Any]:
         """Serve until ``stop`` is set or ``duration_s`` has passed; returns the summary.
@@ -405,9 +426,7 @@ class DeviceSim:
             now = time.monotonic_ns()
             if self.commanded and (self.tripped or now - self.last_valid_ns > watchdog_ns):
                 if now >= next_tick:  # no controller: the rig runs on its own clock
-                    self.applied = self._drive(
-                        float(self.rig.plant_s[kernel.STAGE_STATE + stage.X]), now
-                    )
+                    self.applied = self._drive(float(self.rig.state[plant.POSITION]), now)
                     self._period(self.applied)
                     self._reply(self.last_seq, True)
                     next_tick = max(next_tick + self.period_ns, now)
@@ -425,7 +444,7 @@ class DeviceSim:
             "command_misses": self.command_misses,
             "watchdog_tripped": self.tripped,
             "retracted": self.retracted,
-            "position_mm": float(self.rig.plant_s[kernel.STAGE_STATE + stage.X]),
+            "position_mm": float(self.rig.state[plant.POSITION]),
             "send_errors": self.send_errors,
         }
         self.report(event)
@@ -434,3 +453,129 @@ class DeviceSim:
     def close(self) -> None:
         """Release the socket."""
         self.socket.close()
+
+
+class SimDevice(Device):
+    """The simulated plant in process: each ``read`` advances one period with the last command.
+
+    The plant is the one the procedure kernel and ``device-sim`` run (:mod:`headmotion.sim.plant`),
+    so a run against a ``SimDevice`` reproduces the procedure kernel sample for sample.
+
+    Parameters
+    ----------
+    config, head_motion, faults, seed
+        The plant of ``config``, the head motion, device-side faults and the noise seed.
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        head_motion: HeadMotion,
+        faults: list[Fault] | tuple[Fault, ...] = (),
+        seed: int | None = None,
+    ) -> None:
+        super().__init__(config.simulation.control_period_s)
+        self.rig, self.key = device_plant(config, head_motion, faults, seed)
+        self.k = 0
+        self.command = 0.0
+        self.cutter_target = config.cutter.in_tube_mm
+        self.truth: dict[str, float] = {}
+
+    def open(self) -> None:
+        self.k = 0
+
+    def read(self, deadline_ns: int) -> bool:
+        rig = self.rig
+        plant_period(
+            rig.params,
+            rig.state,
+            rig.head_samples,
+            self.key,
+            self.k,
+            self.command,
+            self.cutter_target,
+        )
+        s = rig.state
+        self.sample[FIELD.kind] = wire.SAMPLE
+        self.sample[FIELD.seq] = self.k
+        self.sample[FIELD.time_ns] = round(self.k * self.control_period_s * 1e9)
+        self.sample[FIELD.a] = s[plant.STATE.encoder_reading]
+        self.sample[FIELD.b] = s[plant.STATE.force_reading]
+        self.sample[FIELD.c] = s[plant.CUTTER]
+        flags = wire.POSITION_VALID | wire.DRIVE_ENABLED
+        valid = s[plant.STATE.force_valid] != 0.0
+        self.sample[FIELD.flags] = flags | (wire.FORCE_VALID if valid else 0)
+        self.truth = {
+            "head_mm": float(s[plant.STATE.head_position]),
+            "force_n": float(s[plant.STATE.true_force]),
+        }
+        self.k += 1
+        self.counts.received += 1
+        self.counts.used += 1
+        return True
+
+    def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
+        self.command = stage_v if enable else 0.0
+        self.cutter_target = cutter_target_mm
+        self.seq = seq
+
+
+class ReplayDevice(Device):
+    """Recorded readings played back, one per read; the commands it gets are kept.
+
+    Parameters
+    ----------
+    time_s, position_mm, force_n, force_valid, cutter_mm
+        One entry per sample, as the device sent them.
+    lead
+        Reads answered before the record starts (the runtime's pairing and synchronising
+        exchanges): they repeat the first sample, one period apart, ending one period before
+        it, so the record's first sample is the first the controller sees.
+
+    ``commands[j]`` is the stage command (V; 0 with the drive disabled) written after sample
+    ``j`` was read: the controller's answer to it.
+    """
+
+    def __init__(
+        self,
+        control_period_s: float,
+        time_s: NDArray[np.float64],
+        position_mm: NDArray[np.float64],
+        force_n: NDArray[np.float64],
+        force_valid: NDArray[np.float64],
+        cutter_mm: NDArray[np.float64],
+        lead: int = 0,
+    ) -> None:
+        super().__init__(control_period_s)
+        self.rows = np.column_stack([time_s, position_mm, force_n, force_valid, cutter_mm])
+        self.commands = np.full(len(self.rows), math.nan)
+        self.lead = lead
+        self.k = 0
+
+    def open(self) -> None:
+        self.k = 0
+
+    def read(self, deadline_ns: int) -> bool:
+        row = self.k - self.lead
+        if row >= len(self.rows):
+            return False  # the record has ended: the device is silent
+        t, position, force, valid, cutter = self.rows[max(row, 0)]
+        if row < 0:
+            t += row * self.control_period_s  # the lead ends one period before it
+        self.sample[FIELD.kind] = wire.SAMPLE
+        self.sample[FIELD.seq] = self.k
+        self.sample[FIELD.time_ns] = round(t * 1e9)
+        self.sample[FIELD.a] = position
+        self.sample[FIELD.b] = force
+        self.sample[FIELD.c] = cutter
+        flags = wire.POSITION_VALID | wire.DRIVE_ENABLED
+        self.sample[FIELD.flags] = flags | (wire.FORCE_VALID if valid else 0)
+        self.k += 1
+        self.counts.received += 1
+        self.counts.used += 1
+        return True
+
+    def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
+        row = self.k - 1 - self.lead  # the sample this command answers
+        if 0 <= row < len(self.commands):
+            self.commands[row] = stage_v if enable else 0.0

@@ -34,9 +34,10 @@ from numpy.typing import NDArray
 from headmotion.config import Config
 from headmotion.control import cascade
 from headmotion.control.cascade import Mode
-from headmotion.procedure import steps
+from headmotion.procedure import outcome, steps
 from headmotion.procedure import supervisor as sup
-from headmotion.procedure.controller import GLUE, ControllerArrays
+from headmotion.procedure.controller import STATE as CONTROLLER
+from headmotion.procedure.controller import ControllerArrays
 from headmotion.runtime import protocol as wire
 from headmotion.runtime.device import Device, DeviceError
 from headmotion.runtime.logs import N_ROW, ROW, RunLog
@@ -176,11 +177,12 @@ def warm_up(config: Config, mode: Mode) -> None:
     that the first sample is answered in time."""
     arrays = ControllerArrays.build(config, mode, 0.0, auto_start=False)
     arrays.sample(0.0, 0.0)
+    outcome.finished(arrays.state)
+    outcome.event(-1, -1, 0, 0, 0, 0)
     buf, words = wire.packet_buffer()
     fields = np.zeros(wire.N_FIELDS)
-    wire.decode(
-        buf, words, wire.encode(buf, words, wire.COMMAND, 0, 0, 0.0, 0.0, 0.0, 0), False, fields
-    )
+    n = wire.encode(buf, words, wire.packet_fields(wire.COMMAND))
+    wire.decode(buf, words, n, False, fields)
 
 
 def run_loop(
@@ -248,7 +250,7 @@ def run_loop(
         gc.unfreeze()
         raise DeviceError(f"no sample within {config.runtime.answer_timeout_s:g} s of pairing")
     arrays = ControllerArrays.build(config, mode, float(sample[FIELD.a]), hold_force=hold_force)
-    ss, ps, glue = arrays.supervisor_s, arrays.procedure_s, arrays.glue
+    ss, ps, cs = arrays.supervisor_s, arrays.procedure_s, arrays.state
 
     def note(t_s: float, kind: str, state: str, alarm: str = "") -> None:
         events.append({"t_s": t_s, "kind": kind, "state": state, "alarm": alarm})
@@ -322,17 +324,14 @@ def run_loop(
             if index < capacity:
                 computes[index] = compute
                 if keep_commands and fresh:
-                    commands[samples - 1] = command if glue[GLUE.enable] != 0.0 else 0.0
+                    commands[samples - 1] = command if cs[CONTROLLER.enable] != 0.0 else 0.0
             step, mode_now = int(ps[steps.STATE.step]), int(ss[sup.STATE.mode])
             alarms = int(ss[sup.STATE.alarms])
             t_s = float(sample[FIELD.time_ns]) * 1e-9
-            if (step, mode_now) != previous:
-                state = (
-                    steps.STATE_NAMES[step] if mode_now == sup.ARMED else sup.MODE_NAMES[mode_now]
-                )
-                note(t_s, "state", state)
+            changed, new_alarms = outcome.event(*previous, previous_alarms, step, mode_now, alarms)
+            if changed and (step, mode_now) != previous:
+                note(t_s, "state", outcome.state_name(step, mode_now))
                 previous = (step, mode_now)
-            new_alarms = alarms & ~previous_alarms
             if new_alarms:
                 note(t_s, "alarm", "", ",".join(sup.alarm_names(new_alarms)))
             previous_alarms = alarms
@@ -356,11 +355,7 @@ def run_loop(
                 values[5] = device.counts.lost
             # how the run ends: the procedure is over, or the time is up
             now = time.monotonic_ns()
-            done = step in (steps.DONE, steps.FAILED) and (
-                mode_now != sup.RETRACT
-                or ss[sup.STATE.retract_reference] <= ss[sup.STATE.retract_target]
-            )
-            if not hold_force and done:
+            if not hold_force and outcome.finished(cs):
                 if end_ns is None:
                     end_ns = now + 500_000_000  # let the safe state settle, then stop
                 elif now >= end_ns:
@@ -398,7 +393,9 @@ def run_loop(
                 overruns += 1
             if late > period_ns:  # a whole period lost: start the schedule again from now
                 start += late
-            device.write(seq, command, float(glue[GLUE.cutter_target]), glue[GLUE.enable] != 0.0)
+            device.write(
+                seq, command, float(cs[CONTROLLER.cutter_target]), cs[CONTROLLER.enable] != 0.0
+            )
             fresh = device.read(deadline + round(0.9 * period_ns))
             if fresh and time.monotonic_ns() > deadline + margin_ns:
                 device.counts.late += 1
@@ -408,27 +405,7 @@ def run_loop(
         gc.unfreeze()
         if realtime:
             release_realtime()
-    final_mode = int(ss[sup.STATE.mode])
-    final_step = int(ps[steps.STATE.step])
-    final_state = (
-        steps.STATE_NAMES[final_step] if final_mode == sup.ARMED else sup.MODE_NAMES[final_mode]
-    )
-    if hold_force:
-        held = ps[steps.STATE.held] != 0.0
-        cause = int(ss[sup.STATE.cause])
-        success = held and cause & ~sup.ALARM.operator == 0
-        reason = (
-            "held the contact force to the end"
-            if success
-            else steps.REASONS[int(ps[steps.STATE.reason])]
-        )
-    else:
-        success = final_step == steps.DONE and ps[steps.STATE.success] != 0.0
-        reason = steps.REASONS[int(ps[steps.STATE.reason])]
-    if final_mode != sup.ARMED and not (hold_force and success):
-        causes = sup.alarm_names(int(ss[sup.STATE.cause]))
-        if causes:
-            reason += ": " + ", ".join(causes)
+    verdict = outcome.device_verdict(cs, hold_force)
     return RunResult(
         samples=samples,
         missed=missed,
@@ -436,9 +413,9 @@ def run_loop(
         jitter_us=percentiles_us(intervals[: min(n, capacity)]),
         compute_us=percentiles_us(computes[: min(samples + missed, capacity)]),
         packets=device.counts.as_dict(),
-        final_state=final_state,
-        success=bool(success),
-        reason=reason,
+        final_state=verdict.final_state,
+        success=verdict.success,
+        reason=verdict.reason,
         events=events,
         realtime=rt,
         log_overflow=log.overflow if log is not None else 0,
@@ -457,7 +434,7 @@ def fill_row(
     fresh: bool,
 ) -> None:
     """One log row from the sample, the controller's state and the timing, in place."""
-    ss, ps, glue = arrays.supervisor_s, arrays.procedure_s, arrays.glue
+    ss, ps, cs = arrays.supervisor_s, arrays.procedure_s, arrays.state
     row[ROW.t_s] = sample[FIELD.time_ns] * 1e-9
     row[ROW.seq] = sample[FIELD.seq]
     row[ROW.position_mm] = sample[FIELD.a] if fresh else math.nan
@@ -465,9 +442,9 @@ def fill_row(
     row[ROW.cutter_mm] = sample[FIELD.c] if fresh else math.nan
     row[ROW.sample_flags] = sample[FIELD.flags] if fresh else 0.0
     row[ROW.command_v] = command
-    row[ROW.cutter_target_mm] = glue[GLUE.cutter_target]
-    row[ROW.enable] = glue[GLUE.enable]
-    row[ROW.accepted] = glue[GLUE.accepted]
+    row[ROW.cutter_target_mm] = cs[CONTROLLER.cutter_target]
+    row[ROW.enable] = cs[CONTROLLER.enable]
+    row[ROW.accepted] = cs[CONTROLLER.accepted]
     row[ROW.procedure_state] = ps[steps.STATE.step]
     row[ROW.supervisor_state] = ss[sup.STATE.mode]
     row[ROW.alarms] = ss[sup.STATE.alarms]

@@ -155,6 +155,47 @@ def _get_u64(buf: NDArray[np.uint8], at: int) -> int:
     return value
 
 
+def packet_fields(
+    kind: int,
+    seq: int = 0,
+    time_ns: int = 0,
+    a: float = 0.0,
+    b: float = 0.0,
+    c: float = 0.0,
+    flags: int = 0,
+    out: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """A packet's fields (:data:`FIELD`), for :func:`encode`.
+
+    Parameters
+    ----------
+    kind
+        ``HELLO``, ``SAMPLE`` or ``COMMAND``.
+    seq, time_ns
+        The sequence number and the sender's clock, ns.
+    a, b, c
+        The kind's values (see :class:`Fields`).
+    flags
+        The kind's flags.
+    out
+        A vector of :data:`N_FIELDS` to fill (none is allocated then), or None.
+
+    Returns
+    -------
+    numpy.ndarray
+        The fields.
+    """
+    fields = np.zeros(N_FIELDS) if out is None else out
+    fields[FIELD.kind] = kind
+    fields[FIELD.seq] = seq
+    fields[FIELD.time_ns] = time_ns
+    fields[FIELD.a] = a
+    fields[FIELD.b] = b
+    fields[FIELD.c] = c
+    fields[FIELD.flags] = flags
+    return fields
+
+
 def packet_buffer() -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
     """A buffer for one packet, as bytes and as the float64 view of the same memory.
 
@@ -166,18 +207,29 @@ def packet_buffer() -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
 
 
 @njit(cache=True)
-def encode(
-    buf: NDArray[np.uint8],
-    words: NDArray[np.float64],
-    kind: int,
-    seq: int,
-    time_ns: int,
-    a: float,
-    b: float,
-    c: float,
-    flags: int,
-) -> int:
-    """Write a packet of ``kind`` into ``buf`` (without a key tag); returns its length."""
+def encode(buf: NDArray[np.uint8], words: NDArray[np.float64], fields: NDArray[np.float64]) -> int:
+    """Write a packet into ``buf`` (without a key tag), the mirror of :func:`decode`.
+
+    Parameters
+    ----------
+    buf, words
+        The packet buffer, as bytes and as float64 words (:func:`packet_buffer`).
+    fields
+        The packet's fields (:data:`FIELD`): its kind, sequence number, time (ns), the values
+        ``a``, ``b``, ``c`` of its kind and its flags.
+
+    Returns
+    -------
+    int
+        The packet's length, bytes.
+    """
+    kind = int(fields[FIELD.kind])
+    seq = int(fields[FIELD.seq])
+    time_ns = int(fields[FIELD.time_ns])
+    a = fields[FIELD.a]
+    b = fields[FIELD.b]
+    c = fields[FIELD.c]
+    flags = int(fields[FIELD.flags])
     buf[0] = MAGIC_0
     buf[1] = MAGIC_1
     buf[2] = VERSION

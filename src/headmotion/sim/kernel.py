@@ -1,23 +1,25 @@
-"""The compiled closed-loop kernel: plant, sensors and the cascade, sample by sample.
+"""The compiled closed-loop kernel: the plant and the cascade, sample by sample.
 
 Per control period ``[t_k, t_k+1)``:
 
-1. the sensors read the stage position and the contact force at ``t_k``;
+1. the sensors read the stage position and the contact force at ``t_k``
+   (:func:`~headmotion.sim.plant.plant_sense`);
 2. :func:`~headmotion.control.cascade.cascade_step` computes the command ``u_k``;
-3. the plant is integrated over the period in ``plant_substeps`` fixed sub-steps with ``u_k``
-   held: the stage sub-step by sub-step (friction switches), the membrane in one fused update
-   from each sub-step's load, the mean of the indentation at its start and end (second-order
-   accurate for a smoothly varying indentation).
+3. the plant is integrated over the period with ``u_k`` held
+   (:func:`~headmotion.sim.plant.plant_advance`).
 
-Metrics are accumulated over the steady-state window ``k >= window_start`` and time series are
-written to a caller-provided array; the loop allocates nothing, and the per-sample blocks are
-inlined into it (``inline="always"``), so it carries no call or array-view overhead.
-:func:`run_batch` runs many scenarios in parallel with ``numba.prange``; each scenario's noise
-is a pure function of its seed and sample index, so results do not depend on threads or
-chunking.
+The plant is the one :mod:`headmotion.sim.plant` defines, with its device-side faults off at
+compile time (a scenario has none). Metrics are accumulated over the steady-state window
+``k >= window_start`` and time series are written to a caller-provided array; the loop
+allocates nothing, and the per-sample blocks are inlined into it (``inline="always"``), so it
+carries no call or array-view overhead. :func:`run_batch` runs many scenarios in parallel with
+``numba.prange``; each scenario's noise is a pure function of its seed and sample index, so
+results do not depend on threads or chunking.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -25,77 +27,65 @@ from numpy.typing import NDArray
 
 from headmotion.compiled import compiled_loop
 from headmotion.control import cascade
-from headmotion.plant import contact, sensors, stage
-from headmotion.plant.head import PHASORS, head_advance, head_rotation, head_start
-from headmotion.plant.noise import keyed_normal_pair, keyed_standard_normal, stream_key
+from headmotion.layout import field_names, packed
+from headmotion.plant import contact
+from headmotion.plant.noise import stream_key
+from headmotion.sim import plant
+from headmotion.sim.plant import plant_advance, plant_sense
 
-HEAD_RESYNC_STEPS = 1000
-"""Head-motion phasors are recomputed exactly this often (control steps); in between they
-rotate, drifting by about 1e-13 over that span."""
 
-# plant parameter layout
-CONTROL_PERIOD = 0
-SUBSTEPS = 1
-STAGE = 2
-CONTACT = STAGE + stage.N_PARAMS
-FORCE_SENSOR = CONTACT + contact.N_PARAMS
-ENCODER = FORCE_SENSOR + sensors.N_PARAMS
-N_PLANT_PARAMS = ENCODER + sensors.N_PARAMS
+class MetricSums(NamedTuple):
+    """Layout of the kernel's window sums and maxima: field sizes."""
 
-# plant state layout
-STAGE_STATE = 0
-CONTACT_STATE = STAGE_STATE + stage.N_STATE
-N_PLANT_STATE = CONTACT_STATE + contact.N_STATE
+    force_error_sq: int = 1
+    force_error_max: int = 1
+    true_force_error_sq: int = 1
+    true_force_error_max: int = 1
+    estimate_error_sq: int = 1
+    estimate_error_max: int = 1
+    contact_lost_steps: int = 1
+    window_steps: int = 1
+    force_error_sum: int = 1
 
-# metrics layout (sums and maxima over the window)
-FORCE_ERROR_SQ = 0
-FORCE_ERROR_MAX = 1
-TRUE_FORCE_ERROR_SQ = 2
-TRUE_FORCE_ERROR_MAX = 3
-ESTIMATE_ERROR_SQ = 4
-ESTIMATE_ERROR_MAX = 5
-CONTACT_LOST_STEPS = 6
-WINDOW_STEPS = 7
-FORCE_ERROR_SUM = 8
-N_METRICS = 9
 
-# record layout (one row per recorded control step)
-REC_TIME = 0
-REC_POSITION = 1
-REC_HEAD = 2
-REC_FORCE_MEASURED = 3
-REC_FORCE_TRUE = 4
-REC_FORCE_REFERENCE = 5
-REC_ESTIMATE = 6
-REC_COMMAND = 7
-REC_CONTACT = 8
-REC_POSITION_REFERENCE = 9
-N_RECORD = 10
-RECORD_COLUMNS = (
-    "t_s",
-    "x_mm",
-    "d_mm",
-    "force_measured_n",
-    "force_true_n",
-    "force_reference_n",
-    "d_hat_mm",
-    "u_v",
-    "contact",
-    "x_ref_mm",
-)
+class Record(NamedTuple):
+    """One recorded control step: field sizes (all 1); the names are the columns."""
+
+    t_s: int = 1
+    x_mm: int = 1
+    d_mm: int = 1
+    force_measured_n: int = 1
+    force_true_n: int = 1
+    force_reference_n: int = 1
+    d_hat_mm: int = 1
+    u_v: int = 1
+    contact: int = 1
+    x_ref_mm: int = 1
+
+
+METRIC, N_METRICS = packed(MetricSums)
+RECORD, N_RECORD = packed(Record)
+RECORD_COLUMNS = field_names(Record)
+
+
+class ScenarioArrays(NamedTuple):
+    """The kernel's bundle for one scenario (or, stacked by
+    :func:`~headmotion.layout.stack_batch`, for a batch): the cascade's and the plant's
+    vectors, the head motion's samples, the mode and the noise seed."""
+
+    control_p: NDArray[np.float64]
+    control_s: NDArray[np.float64]
+    plant_p: NDArray[np.float64]
+    plant_s: NDArray[np.float64]
+    head_samples: NDArray[np.float64]
+    mode: int
+    seed: int
 
 
 @compiled_loop
 def run_scenario(
-    control_p: NDArray[np.float64],
-    control_s: NDArray[np.float64],
-    plant_p: NDArray[np.float64],
-    plant_s: NDArray[np.float64],
-    head_p: NDArray[np.float64],
-    head_samples: NDArray[np.float64],
-    mode: int,
+    scenario: ScenarioArrays,
     n_steps: int,
-    seed: int,
     window_start: int,
     metrics: NDArray[np.float64],
     record: NDArray[np.float64],
@@ -103,49 +93,41 @@ def run_scenario(
 ) -> None:
     """Run one closed-loop scenario for ``n_steps`` control periods, in place.
 
-    ``control_s`` and ``plant_s`` hold the initial state and are left at the final state.
-    ``metrics`` (length :data:`N_METRICS`) receives the window sums; ``record`` (rows of
-    :data:`N_RECORD`, possibly zero rows) receives every ``record_every``-th step.
+    Parameters
+    ----------
+    scenario
+        The bundle; its states hold the initial state and are left at the final one.
+    n_steps
+        Control periods to run.
+    window_start
+        The first step of the metrics window.
+    metrics
+        Receives the window sums (:class:`MetricSums`).
+    record
+        Receives every ``record_every``-th step (rows of :class:`Record`, possibly none).
+    record_every
+        The recording's decimation.
     """
-    ts = plant_p[CONTROL_PERIOD]
-    n_sub = int(plant_p[SUBSTEPS])
-    h = ts / n_sub
-    stage_p = plant_p[STAGE:CONTACT]
-    contact_p = plant_p[CONTACT:FORCE_SENSOR]
-    force_sensor_p = plant_p[FORCE_SENSOR:ENCODER]
-    encoder_p = plant_p[ENCODER:N_PLANT_PARAMS]
-    contact_s = plant_s[CONTACT_STATE:N_PLANT_STATE]
+    control_p = scenario.control_p
+    control_s = scenario.control_s
+    plant_p = scenario.plant_p
+    plant_s = scenario.plant_s
+    head_samples = scenario.head_samples
+    mode = scenario.mode
+    key = stream_key(scenario.seed)
+    ts = plant_p[plant.PARAMS.control_period]
     force_reference = control_p[cascade.PARAMS.desired_force]
-    one_sided = contact_p[contact.ONE_SIDED] != 0.0
-    noisy_force = force_sensor_p[sensors.NOISE_STD] != 0.0
-    noisy_position = encoder_p[sensors.NOISE_STD] != 0.0
-    noise_force = noise_position = 0.0
-    key = stream_key(seed)
+    one_sided = plant_p[plant.PARAMS.contact + contact.PARAMS.one_sided] != 0.0
     n_record = record.shape[0]
-    # per-scenario scratch, allocated once, outside the control loop
-    phasor = np.empty(PHASORS)
-    rotation = np.empty(PHASORS)
-    loads = np.empty(n_sub)
-    head_rotation(head_p, h, rotation)
-
-    # the stage state and the window sums live in registers during the loop
-    position = plant_s[STAGE_STATE + stage.X]
-    velocity = plant_s[STAGE_STATE + stage.V]
+    # the window sums live in registers during the loop
     force_sq = force_max = force_sum = 0.0
     true_sq = true_max = estimate_sq = estimate_max = 0.0
     lost_steps = 0
-    head = 0.0
     for k in range(n_steps):
-        t = k * ts
-        if k % HEAD_RESYNC_STEPS == 0:  # otherwise the last sub-step's rotation is at t
-            head = head_start(head_p, head_samples, t, phasor)
-        true_force = contact.contact_force(contact_p, contact_s, position - head)
-        if noisy_position:
-            noise_force, noise_position = keyed_normal_pair(key, k)
-        elif noisy_force:  # the same force draw, without the unused second one
-            noise_force = keyed_standard_normal(key, k)
-        measured_force = sensors.sensor_reading(force_sensor_p, true_force, noise_force)
-        measured_position = sensors.sensor_reading(encoder_p, position, noise_position)
+        position = plant_s[plant.POSITION]
+        head, true_force, measured_force, _, measured_position = plant_sense(
+            plant_p, plant_s, head_samples, key, k, False
+        )
         command = cascade.cascade_step(
             control_p, control_s, measured_position, measured_force, mode
         )
@@ -169,71 +151,57 @@ def run_scenario(
         if n_record > 0 and k % record_every == 0:
             row = k // record_every
             if row < n_record:
-                record[row, REC_TIME] = t
-                record[row, REC_POSITION] = position
-                record[row, REC_HEAD] = head
-                record[row, REC_FORCE_MEASURED] = measured_force
-                record[row, REC_FORCE_TRUE] = true_force
-                record[row, REC_FORCE_REFERENCE] = force_reference
-                record[row, REC_ESTIMATE] = estimate
-                record[row, REC_COMMAND] = command
-                record[row, REC_CONTACT] = 1.0 if in_contact else 0.0
-                record[row, REC_POSITION_REFERENCE] = control_s[cascade.STATE.position_reference]
+                record[row, RECORD.t_s] = k * ts
+                record[row, RECORD.x_mm] = position
+                record[row, RECORD.d_mm] = head
+                record[row, RECORD.force_measured_n] = measured_force
+                record[row, RECORD.force_true_n] = true_force
+                record[row, RECORD.force_reference_n] = force_reference
+                record[row, RECORD.d_hat_mm] = estimate
+                record[row, RECORD.u_v] = command
+                record[row, RECORD.contact] = 1.0 if in_contact else 0.0
+                record[row, RECORD.x_ref_mm] = control_s[cascade.STATE.position_reference]
 
-        # the stage needs every sub-step (friction); the membrane, linear in its load, takes
-        # the period's sub-step loads in one fused update
-        for j in range(n_sub):
-            indentation_start = position - head
-            position, velocity = stage.stage_substep(stage_p, position, velocity, command)
-            head = head_advance(head_p, head_samples, t + (j + 1) * h, phasor, rotation)
-            loads[j] = contact.membrane_load(contact_p, 0.5 * (indentation_start + position - head))
-        contact.contact_period(contact_p, contact_s, loads)
+        # the scenario's CR mechanism stays where it is
+        cutter_position = plant_s[plant.CUTTER]
+        plant_advance(plant_p, plant_s, head_samples, command, cutter_position, k, False)
 
-    plant_s[STAGE_STATE + stage.X] = position
-    plant_s[STAGE_STATE + stage.V] = velocity
-    metrics[FORCE_ERROR_SQ] = force_sq
-    metrics[FORCE_ERROR_MAX] = force_max
-    metrics[FORCE_ERROR_SUM] = force_sum
-    metrics[TRUE_FORCE_ERROR_SQ] = true_sq
-    metrics[TRUE_FORCE_ERROR_MAX] = true_max
-    metrics[ESTIMATE_ERROR_SQ] = estimate_sq
-    metrics[ESTIMATE_ERROR_MAX] = estimate_max
-    metrics[CONTACT_LOST_STEPS] = lost_steps
-    metrics[WINDOW_STEPS] = max(n_steps - window_start, 0)
+    metrics[METRIC.force_error_sq] = force_sq
+    metrics[METRIC.force_error_max] = force_max
+    metrics[METRIC.force_error_sum] = force_sum
+    metrics[METRIC.true_force_error_sq] = true_sq
+    metrics[METRIC.true_force_error_max] = true_max
+    metrics[METRIC.estimate_error_sq] = estimate_sq
+    metrics[METRIC.estimate_error_max] = estimate_max
+    metrics[METRIC.contact_lost_steps] = lost_steps
+    metrics[METRIC.window_steps] = max(n_steps - window_start, 0)
 
 
 @njit(cache=True, parallel=True)
 def run_batch(
-    control_p: NDArray[np.float64],
-    control_s: NDArray[np.float64],
-    plant_p: NDArray[np.float64],
-    plant_s: NDArray[np.float64],
-    head_p: NDArray[np.float64],
-    head_samples: NDArray[np.float64],
-    modes: NDArray[np.int64],
-    n_steps: int,
-    seeds: NDArray[np.int64],
-    window_start: int,
-    metrics: NDArray[np.float64],
+    batch: ScenarioArrays, n_steps: int, window_start: int, metrics: NDArray[np.float64]
 ) -> None:
-    """Run many scenarios (one per row of the 2-D arrays) in parallel, metrics only.
+    """Run many scenarios in parallel, metrics only.
 
-    ``head_samples`` is 2-D with one row per scenario (pad sine programs with a single zero).
+    Parameters
+    ----------
+    batch
+        The scenarios' bundles stacked (:func:`~headmotion.layout.stack_batch`): one row
+        each, recorded head motions zero-padded.
+    n_steps, window_start
+        As for :func:`run_scenario`, the same for every scenario.
+    metrics
+        Receives one row of window sums per scenario.
     """
     empty = np.zeros((0, N_RECORD))
-    for i in prange(control_p.shape[0]):
-        run_scenario(
-            control_p[i],
-            control_s[i],
-            plant_p[i],
-            plant_s[i],
-            head_p[i],
-            head_samples[i],
-            modes[i],
-            n_steps,
-            seeds[i],
-            window_start,
-            metrics[i],
-            empty,
-            1,
+    for i in prange(batch.control_p.shape[0]):
+        scenario = ScenarioArrays(
+            batch.control_p[i],
+            batch.control_s[i],
+            batch.plant_p[i],
+            batch.plant_s[i],
+            batch.head_samples[i],
+            batch.mode[i],  # type: ignore[index]  # stacked: one int per scenario
+            batch.seed[i],  # type: ignore[index]
         )
+        run_scenario(scenario, n_steps, window_start, metrics[i], empty, 1)

@@ -2,22 +2,26 @@
 
 Per control period ``[t_k, t_k+1)``:
 
-1. the sensors read the stage position and the contact force (noise, quantisation), and the
+1. the plant senses (:func:`~headmotion.sim.plant.plant_sense`, with the device-side faults):
+   the sensors read the stage position and the contact force (noise, quantisation), and the
    injected faults corrupt, drop or freeze the readings (:mod:`headmotion.plant.faults`);
 2. unless the controller's sample is late (an overrun fault), the device controller
    (:func:`~headmotion.procedure.controller.controller_sample`: supervisor, procedure,
    cascade) turns them into the stage command and the cutter target; a late sample leaves the
    drive holding the previous command;
-3. the plant advances as in :mod:`headmotion.sim.kernel` (stage sub-steps with friction, the
-   fused membrane update, the head motion plus any startle), the CR mechanism moves, and a
-   stalled stage stays where it is.
+3. the plant advances (:func:`~headmotion.sim.plant.plant_advance`: the CR mechanism, stage
+   sub-steps with friction, the fused membrane update, the head motion plus any startle; a
+   stalled stage stays where it is).
 
 The kernel also keeps the truth the device cannot see: the true force, the relative motion of
 the tube against the membrane during (c)-(d), and, per injected fault, the first sample at
 which the supervisor raised an alarm that detects it. It stops a short while after the
-procedure has ended and the safe state has settled. :func:`run_procedure_batch` runs many
-procedures in parallel; like the simulation kernel, every scenario's noise is a pure function
-of its seed, so a batch equals its scenarios run one by one.
+procedure has finished (:func:`~headmotion.procedure.outcome.finished`). What the outcome is
+(state names, events, success and reason, step spans) is decided by
+:mod:`headmotion.procedure.outcome`, as for the runtime; the simulator adds only the checks of
+the truth. :func:`run_procedure_batch` runs many procedures in parallel; like the simulation
+kernel, every scenario's noise is a pure function of its seed, so a batch equals its
+scenarios run one by one.
 """
 
 from __future__ import annotations
@@ -35,16 +39,19 @@ from headmotion.compiled import compiled_loop
 from headmotion.config import Config
 from headmotion.control import cascade
 from headmotion.control.cascade import Mode
-from headmotion.layout import field_names, packed
+from headmotion.layout import field_names, packed, stack_batch
 from headmotion.plant import faults, stage
 from headmotion.plant.faults import Fault
-from headmotion.plant.head import PHASORS, HeadMotion, head_rotation
+from headmotion.plant.head import HeadMotion
 from headmotion.plant.noise import stream_key
-from headmotion.procedure import steps
+from headmotion.procedure import outcome, steps
 from headmotion.procedure import supervisor as sup
-from headmotion.procedure.controller import GLUE, ControllerArrays, controller_sample
-from headmotion.sim import kernel, rig
-from headmotion.sim.rig import RigArrays
+from headmotion.procedure.controller import PARAMS as CONTROLLER_PARAMS
+from headmotion.procedure.controller import STATE as CONTROLLER
+from headmotion.procedure.controller import ControllerArrays, controller_sample, write_sample
+from headmotion.procedure.outcome import MAX_EVENTS, N_EVENT, ProcedureEvent, Verdict
+from headmotion.sim import plant
+from headmotion.sim.plant import plant_advance, plant_sense
 
 
 class Record(NamedTuple):
@@ -65,15 +72,6 @@ class Record(NamedTuple):
     alarms: int = 1
     accepted: int = 1
     relative_motion_mm: int = 1  # true, during (c)-(d): (x - d) against (c)'s start + advance
-
-
-class Event(NamedTuple):
-    """One row of the event log: field sizes."""
-
-    step: int = 1
-    procedure_state: int = 1
-    supervisor_state: int = 1
-    alarms: int = 1
 
 
 class Summary(NamedTuple):
@@ -104,85 +102,120 @@ class DetectionRow(NamedTuple):
 RECORD, N_RECORD = packed(Record)
 DETECTION, N_DETECTION = packed(DetectionRow)
 RECORD_COLUMNS = field_names(Record)
-EVENT, N_EVENT = packed(Event)
 SUMMARY, N_SUMMARY = packed(Summary)
-MAX_EVENTS = 512
 NOT_DETECTED = -1.0
 NEVER = -2.0
 """``observable`` of a fault that can no longer show."""
 
+# where the blocks lie in the device controller's state
+CASCADE = CONTROLLER.cascade
+SUPERVISOR = CONTROLLER.supervisor
+PROCEDURE = CONTROLLER.procedure
 
-@njit(cache=True, inline="always", error_model="numpy")
-def finished(sup_mode: int, step: int, ss: NDArray[np.float64]) -> bool:
-    """The procedure is over and the device at rest in its final state."""
-    if step == steps.DONE:
-        return True
-    if step != steps.FAILED:
-        return False
-    if sup_mode == sup.RETRACT:
-        return ss[sup.STATE.retract_reference] <= ss[sup.STATE.retract_target]
-    return sup_mode != sup.ARMED
+
+class ProcedureArrays(NamedTuple):
+    """The procedure kernel's bundle for one procedure (or, stacked by
+    :func:`~headmotion.layout.stack_batch`, for a batch): the device controller's and the
+    plant's vectors, the head motion's samples, the alarms that detect each injected fault,
+    and the noise seed."""
+
+    controller_p: NDArray[np.float64]
+    controller_s: NDArray[np.float64]
+    plant_p: NDArray[np.float64]
+    plant_s: NDArray[np.float64]
+    head_samples: NDArray[np.float64]
+    detect_masks: NDArray[np.float64]
+    seed: int
+
+
+class ProcedureOutputs(NamedTuple):
+    """What the procedure kernel writes for one procedure (or a stacked batch)."""
+
+    summary: NDArray[np.float64]  # Summary
+    detections: NDArray[np.float64]  # one DetectionRow per fault slot
+    events: NDArray[np.float64]  # rows of outcome.EventRow
+    record: NDArray[np.float64]  # rows of Record, possibly none
+
+
+def procedure_outputs(
+    max_steps: int, record_every: int = 1, record: bool = False
+) -> ProcedureOutputs:
+    """Zeroed outputs for one procedure.
+
+    Parameters
+    ----------
+    max_steps
+        The longest run, control steps.
+    record_every
+        The recording's decimation.
+    record
+        Whether to keep the time series.
+
+    Returns
+    -------
+    ProcedureOutputs
+        The arrays.
+    """
+    rows = (max_steps + record_every - 1) // record_every if record else 0
+    return ProcedureOutputs(
+        summary=np.zeros(N_SUMMARY),
+        detections=np.zeros((faults.MAX_FAULTS, N_DETECTION)),
+        events=np.zeros((MAX_EVENTS, N_EVENT)),
+        record=np.zeros((rows, N_RECORD)),
+    )
 
 
 @compiled_loop
 def run_procedure(
-    cp: NDArray[np.float64],
-    cs: NDArray[np.float64],
-    sp: NDArray[np.float64],
-    ss: NDArray[np.float64],
-    pp: NDArray[np.float64],
-    ps: NDArray[np.float64],
-    glue: NDArray[np.float64],
-    plant_p: NDArray[np.float64],
-    plant_s: NDArray[np.float64],
-    cutter_p: NDArray[np.float64],
-    cutter_s: NDArray[np.float64],
-    head_p: NDArray[np.float64],
-    head_samples: NDArray[np.float64],
-    fault_p: NDArray[np.float64],
-    fault_s: NDArray[np.float64],
-    detect_masks: NDArray[np.float64],
-    seed: int,
+    arrays: ProcedureArrays,
     max_steps: int,
     settle_steps: int,
-    summary: NDArray[np.float64],
-    detections: NDArray[np.float64],
-    events: NDArray[np.float64],
-    record: NDArray[np.float64],
+    out: ProcedureOutputs,
     record_every: int,
 ) -> None:
     """Run one procedure, in place, until it has ended and settled or ``max_steps``.
 
-    The controller and plant vectors hold the initial state and are left at the final one.
-    ``summary`` (length ``N_SUMMARY``) receives the truth, ``detections`` (one row of
-    ``N_DETECTION`` per fault slot) the first step the device could see the fault and the
-    first step an alarm of the slot's ``detect_masks`` bits was raised at or after its start
-    (``NOT_DETECTED`` if never), ``events`` (rows of ``N_EVENT``) the state changes and
-    new alarms, and ``record`` (rows of ``N_RECORD``, possibly none) every
-    ``record_every``-th step.
+    Parameters
+    ----------
+    arrays
+        The bundle; the controller and plant states hold the initial state and are left at
+        the final one.
+    max_steps
+        The longest run, control steps.
+    settle_steps
+        How long the run goes on once the procedure has finished (:func:`outcome.finished`).
+    out
+        ``summary`` receives the truth; ``detections`` (one row per fault slot) the first
+        step the device could see the fault and the first step an alarm of the slot's
+        ``detect_masks`` bits was raised at or after its start (``NOT_DETECTED`` if never);
+        ``events`` the state changes and new alarms; ``record`` every ``record_every``-th
+        step.
+    record_every
+        The recording's decimation.
     """
-    ts = plant_p[kernel.CONTROL_PERIOD]
-    n_sub = int(plant_p[kernel.SUBSTEPS])
-    stage_p = plant_p[kernel.STAGE : kernel.CONTACT]
-    contact_p = plant_p[kernel.CONTACT : kernel.FORCE_SENSOR]
-    force_sensor_p = plant_p[kernel.FORCE_SENSOR : kernel.ENCODER]
-    encoder_p = plant_p[kernel.ENCODER : kernel.N_PLANT_PARAMS]
-    contact_s = plant_s[kernel.CONTACT_STATE : kernel.N_PLANT_STATE]
-    key = stream_key(seed)
+    cp = arrays.controller_p
+    cs = arrays.controller_s
+    plant_p = arrays.plant_p
+    plant_s = arrays.plant_s
+    head_samples = arrays.head_samples
+    detect_masks = arrays.detect_masks
+    summary = out.summary
+    detections = out.detections
+    events = out.events
+    record = out.record
+    key = stream_key(arrays.seed)
+    ts = plant_p[plant.PARAMS.control_period]
     n_record = record.shape[0]
-    n_faults = int(fault_p[faults.COUNT])
-    phasor = np.empty(PHASORS)
-    rotation = np.empty(PHASORS)
-    loads = np.empty(n_sub)
-    head_rotation(head_p, ts / n_sub, rotation)
+    fault_list = plant.PARAMS.faults
+    n_faults = faults.fault_count(plant_p, fault_list)
     for i in range(detections.shape[0]):
         detections[i, DETECTION.observable] = NOT_DETECTED
         detections[i, DETECTION.detected] = NOT_DETECTED
-    stall_voltage = sp[sup.PARAMS.stall_voltage]
-    stall_window = int(sp[sup.PARAMS.stall_samples])
+    supervisor_p = CONTROLLER_PARAMS.supervisor
+    stall_voltage = cp[supervisor_p + sup.PARAMS.stall_voltage]
+    stall_window = int(cp[supervisor_p + sup.PARAMS.stall_samples])
     driven = np.zeros(detections.shape[0], dtype=np.int64)  # stalled and driven, in a row
 
-    head = 0.0
     command = 0.0
     skip_until = 0
     last_sample = -1
@@ -198,7 +231,7 @@ def run_procedure(
     non_finite = 0
     out_of_range = 0
     max_command = 0.0
-    limit = stage_p[stage.U_LIMIT]
+    limit = plant_p[plant.PARAMS.stage + stage.PARAMS.command_limit]
     n_events = 0
     previous_step = -1
     previous_mode = -1
@@ -207,52 +240,35 @@ def run_procedure(
     k = 0
     for k in range(max_steps):
         t = k * ts
-        head, true_force, reading, force_valid, measured_position = rig.rig_sense(
-            ts,
-            contact_p,
-            contact_s,
-            force_sensor_p,
-            encoder_p,
-            plant_s,
-            head_p,
-            head_samples,
-            fault_p,
-            fault_s,
-            phasor,
-            key,
-            k,
-            head,
+        head, true_force, reading, force_valid, measured_position = plant_sense(
+            plant_p, plant_s, head_samples, key, k, True
         )
-        position = plant_s[kernel.STAGE_STATE + stage.X]
+        position = plant_s[plant.POSITION]
         max_true = max(max_true, true_force)
 
-        late = faults.late_steps(fault_p, k, ts)
+        late = faults.late_steps(plant_p, k, ts, fault_list)
         if late > 0 and k >= skip_until:
             skip_until = k + late
         sampled = k >= skip_until
         # before this sample: a step shows only against readings before it
-        history = ss[sup.STATE.history]
-        position_seen = ss[sup.STATE.position_seen] != 0.0
+        history = cs[SUPERVISOR + sup.STATE.history]
+        position_seen = cs[SUPERVISOR + sup.STATE.position_seen] != 0.0
         if sampled:
             period = (k - last_sample) * ts  # the device's clock: one period before step 0
             last_sample = k
-            command = controller_sample(
-                cp,
+            cutter_position = plant_s[plant.CUTTER]
+            write_sample(
                 cs,
-                sp,
-                ss,
-                pp,
-                ps,
-                glue,
                 measured_position,
                 reading,
                 True,
                 force_valid,
                 period,
-                cutter_s[0],
+                cutter_position,
                 sup.REQUEST_NONE,
             )
-            alarms = int(ss[sup.STATE.alarms])
+            command = controller_sample(cp, cs)
+            alarms = int(cs[SUPERVISOR + sup.STATE.alarms])
         else:
             alarms = 0
         if not math.isfinite(command):
@@ -260,24 +276,24 @@ def run_procedure(
         elif abs(command) > limit:
             out_of_range += 1
         max_command = max(max_command, abs(command))
-        applied = command if glue[GLUE.enable] != 0.0 else 0.0
+        applied = command if cs[CONTROLLER.enable] != 0.0 else 0.0
 
-        step_now = int(ps[steps.STATE.step])
-        mode_now = int(ss[sup.STATE.mode])
-        stalled = faults.stage_stalled(fault_p, k)
+        step_now = int(cs[PROCEDURE + steps.STATE.step])
+        mode_now = int(cs[SUPERVISOR + sup.STATE.mode])
+        stalled = faults.stage_stalled(plant_p, k, fault_list)
         for i in range(n_faults):
-            slot = faults.SLOTS + i * faults.SLOT_SIZE
-            start = fault_p[slot + faults.SLOT.start]
+            slot = faults.slot_at(i, fault_list)
+            start = plant_p[slot + faults.SLOT.start]
             if k < start:
                 continue
             if detections[i, DETECTION.observable] == NOT_DETECTED:
-                kind = int(fault_p[slot + faults.SLOT.kind])
+                kind = int(plant_p[slot + faults.SLOT.kind])
                 seen = True
                 seen_at = k
                 if kind == faults.STALL:
                     # a stalled stage shows only once driven beyond breakaway as long as the
                     # stall detector needs: shorter, it looks like stiction
-                    drive = abs(ss[sup.STATE.command])  # as guarded: before a trip zeroes it
+                    drive = abs(cs[SUPERVISOR + sup.STATE.command])  # as guarded: before a trip
                     driven[i] = driven[i] + 1 if stalled and drive > stall_voltage else 0
                     seen = driven[i] >= stall_window
                     seen_at = k - stall_window + 1
@@ -297,14 +313,11 @@ def run_procedure(
                     detections[i, DETECTION.observable] = seen_at
             if detections[i, DETECTION.detected] == NOT_DETECTED and alarms & int(detect_masks[i]):
                 detections[i, DETECTION.detected] = k
-        new_alarms = alarms & ~previous_alarms
-        if step_now != previous_step or mode_now != previous_mode or new_alarms:
-            if n_events < events.shape[0]:
-                events[n_events, EVENT.step] = k
-                events[n_events, EVENT.procedure_state] = step_now
-                events[n_events, EVENT.supervisor_state] = mode_now
-                events[n_events, EVENT.alarms] = new_alarms
-            n_events += 1
+        changed, new_alarms = outcome.event(
+            previous_step, previous_mode, previous_alarms, step_now, mode_now, alarms
+        )
+        if changed:
+            n_events = outcome.log_event(events, n_events, k, step_now, mode_now, new_alarms)
         previous_step, previous_mode, previous_alarms = step_now, mode_now, alarms
 
         relative = 0.0
@@ -314,11 +327,12 @@ def run_procedure(
             if engaged == 0:
                 engaged_indentation = position - head
             engaged += 1
-            relative = (position - head) - engaged_indentation - ps[steps.STATE.offset]
+            offset = cs[PROCEDURE + steps.STATE.offset]
+            relative = (position - head) - engaged_indentation - offset
             engaged_relative = max(engaged_relative, abs(relative))
             engaged_max = max(engaged_max, true_force)
             engaged_min = min(engaged_min, true_force)
-            engaged_error_sq += (true_force - ps[steps.STATE.setpoint]) ** 2
+            engaged_error_sq += (true_force - cs[PROCEDURE + steps.STATE.setpoint]) ** 2
             if true_force <= 0.0:
                 engaged_lost += 1
 
@@ -331,42 +345,25 @@ def run_procedure(
                 record[row, RECORD.d_mm] = head
                 record[row, RECORD.force_measured_n] = reading if force_valid else math.nan
                 record[row, RECORD.force_true_n] = true_force
-                record[row, RECORD.force_reference_n] = ps[steps.STATE.setpoint]
-                record[row, RECORD.d_hat_mm] = cs[cascade.STATE.disturbance_estimate]
+                record[row, RECORD.force_reference_n] = cs[PROCEDURE + steps.STATE.setpoint]
+                record[row, RECORD.d_hat_mm] = cs[CASCADE + cascade.STATE.disturbance_estimate]
                 record[row, RECORD.u_v] = applied
-                record[row, RECORD.cutter_mm] = cutter_s[0]
+                record[row, RECORD.cutter_mm] = plant_s[plant.CUTTER]
                 record[row, RECORD.procedure_state] = step_now
                 record[row, RECORD.supervisor_state] = mode_now
                 record[row, RECORD.alarms] = alarms
-                record[row, RECORD.accepted] = glue[GLUE.accepted]
+                record[row, RECORD.accepted] = cs[CONTROLLER.accepted]
                 record[row, RECORD.relative_motion_mm] = relative
 
-        if finished(mode_now, step_now, ss):
+        if outcome.finished(cs):
             settled += 1
             if settled > settle_steps:
                 break
         else:
             settled = 0
 
-        head = rig.rig_advance(
-            ts,
-            n_sub,
-            stage_p,
-            contact_p,
-            contact_s,
-            plant_s,
-            cutter_p,
-            cutter_s,
-            head_p,
-            head_samples,
-            fault_p,
-            phasor,
-            rotation,
-            loads,
-            applied,
-            glue[GLUE.cutter_target],
-            k,
-            head,
+        plant_advance(
+            plant_p, plant_s, head_samples, applied, cs[CONTROLLER.cutter_target], k, True
         )
 
     summary[SUMMARY.steps] = k + 1
@@ -386,75 +383,39 @@ def run_procedure(
 
 @njit(cache=True, parallel=True)
 def run_procedure_batch(
-    cp: NDArray[np.float64],
-    cs: NDArray[np.float64],
-    sp: NDArray[np.float64],
-    ss: NDArray[np.float64],
-    pp: NDArray[np.float64],
-    ps: NDArray[np.float64],
-    glue: NDArray[np.float64],
-    plant_p: NDArray[np.float64],
-    plant_s: NDArray[np.float64],
-    cutter_p: NDArray[np.float64],
-    cutter_s: NDArray[np.float64],
-    head_p: NDArray[np.float64],
-    head_samples: NDArray[np.float64],
-    fault_p: NDArray[np.float64],
-    fault_s: NDArray[np.float64],
-    detect_masks: NDArray[np.float64],
-    seeds: NDArray[np.int64],
-    max_steps: int,
-    settle_steps: int,
-    summary: NDArray[np.float64],
-    detections: NDArray[np.float64],
-    events: NDArray[np.float64],
+    batch: ProcedureArrays, max_steps: int, settle_steps: int, out: ProcedureOutputs
 ) -> None:
-    """Run many procedures (one per row of the 2-D arrays, ``events`` 3-D) in parallel."""
-    empty = np.zeros((0, N_RECORD))
-    for i in prange(cp.shape[0]):
-        run_procedure(
-            cp[i],
-            cs[i],
-            sp[i],
-            ss[i],
-            pp[i],
-            ps[i],
-            glue[i],
-            plant_p[i],
-            plant_s[i],
-            cutter_p[i],
-            cutter_s[i],
-            head_p[i],
-            head_samples[i],
-            fault_p[i],
-            fault_s[i],
-            detect_masks[i],
-            seeds[i],
-            max_steps,
-            settle_steps,
-            summary[i],
-            detections[i],
-            events[i],
-            empty,
-            1,
+    """Run many procedures in parallel, without time series.
+
+    Parameters
+    ----------
+    batch
+        The procedures' bundles stacked (:func:`~headmotion.layout.stack_batch`).
+    max_steps, settle_steps
+        As for :func:`run_procedure`, the same for every procedure.
+    out
+        The outputs stacked: one summary row, one detection table and one event log per
+        procedure (``record`` with no rows).
+    """
+    for i in prange(batch.controller_p.shape[0]):
+        arrays = ProcedureArrays(
+            batch.controller_p[i],
+            batch.controller_s[i],
+            batch.plant_p[i],
+            batch.plant_s[i],
+            batch.head_samples[i],
+            batch.detect_masks[i],
+            batch.seed[i],  # type: ignore[index]  # stacked: one int per scenario
         )
+        outputs = ProcedureOutputs(out.summary[i], out.detections[i], out.events[i], out.record[i])
+        run_procedure(arrays, max_steps, settle_steps, outputs, 1)
 
 
 @dataclass
 class ProcedureScenario:
-    """Everything :func:`run_procedure` needs for one procedure, as plain arrays."""
+    """One procedure: the kernel's bundle, and the faults injected into it."""
 
-    controller: ControllerArrays
-    plant_p: NDArray[np.float64]
-    plant_s: NDArray[np.float64]
-    cutter_p: NDArray[np.float64]
-    cutter_s: NDArray[np.float64]
-    head_p: NDArray[np.float64]
-    head_samples: NDArray[np.float64]
-    fault_p: NDArray[np.float64]
-    fault_s: NDArray[np.float64]
-    detect_masks: NDArray[np.float64]
-    seed: int
+    arrays: ProcedureArrays
     faults: tuple[Fault, ...]
 
     @classmethod
@@ -466,91 +427,98 @@ class ProcedureScenario:
         fault_list: list[Fault] | tuple[Fault, ...] = (),
         seed: int | None = None,
     ) -> ProcedureScenario:
-        """A procedure starting at rest ``procedure.initial_gap_mm`` short of the membrane.
+        """A procedure starting at rest ``procedure.initial_gap_mm`` short of the membrane,
+        the cutter in the tube.
+
+        Parameters
+        ----------
+        config
+            The configuration.
+        mode
+            The compensation mode engaged from the touch on.
+        head_motion
+            The membrane motion d(t).
+        fault_list
+            Device-side faults to inject.
+        seed
+            Noise seed; defaults to ``config.simulation.seed``.
+
+        Returns
+        -------
+        ProcedureScenario
+            The procedure.
 
         Raises
         ------
         UserError
             When the procedure does not fit the config's safety limits, or ``mode`` is none.
         """
-        rig_arrays = RigArrays.build(config, head_motion, fault_list, seed)
-        controller = ControllerArrays.build(config, mode, rig_arrays.encoder_reading())
+        head0 = float(head_motion.position(np.zeros(1))[0])
+        rig = plant.build_plant(
+            config, head_motion, head0 - config.procedure.initial_gap_mm, 0.0, fault_list
+        )
+        position = plant.encoder_reading(rig.params, rig.state)
+        controller = ControllerArrays.build(config, mode, position)
         masks = np.zeros(faults.MAX_FAULTS)
         for i, fault in enumerate(fault_list):
             masks[i] = sup.DETECTED_BY[fault.kind]
-        return cls(
-            controller=controller,
-            plant_p=rig_arrays.plant_p,
-            plant_s=rig_arrays.plant_s,
-            cutter_p=rig_arrays.cutter_p,
-            cutter_s=rig_arrays.cutter_s,
-            head_p=rig_arrays.head_p,
-            head_samples=rig_arrays.head_samples,
-            fault_p=rig_arrays.fault_p,
-            fault_s=rig_arrays.fault_s,
+        arrays = ProcedureArrays(
+            controller_p=controller.params,
+            controller_s=controller.state,
+            plant_p=rig.params,
+            plant_s=rig.state,
+            head_samples=rig.head_samples,
             detect_masks=masks,
-            seed=rig_arrays.seed,
-            faults=tuple(fault_list),
+            seed=config.simulation.seed if seed is None else seed,
         )
+        return cls(arrays, tuple(fault_list))
+
+    def with_seed(self, seed: int) -> ProcedureScenario:
+        """A fresh copy of this procedure (its states copied) with another noise seed.
+
+        Parameters
+        ----------
+        seed
+            The noise seed.
+
+        Returns
+        -------
+        ProcedureScenario
+            The copy.
+        """
+        a = self.arrays
+        arrays = a._replace(controller_s=a.controller_s.copy(), plant_s=a.plant_s.copy(), seed=seed)
+        return ProcedureScenario(arrays, self.faults)
 
     def run(
-        self,
-        max_steps: int,
-        settle_steps: int,
-        summary: NDArray[np.float64],
-        detections: NDArray[np.float64],
-        events: NDArray[np.float64],
-        record: NDArray[np.float64],
-        record_every: int = 1,
+        self, max_steps: int, settle_steps: int, out: ProcedureOutputs, record_every: int = 1
     ) -> None:
-        """Run :func:`run_procedure` on this scenario's arrays, in place."""
-        c = self.controller
-        run_procedure(
-            c.cascade_p,
-            c.cascade_s,
-            c.supervisor_p,
-            c.supervisor_s,
-            c.procedure_p,
-            c.procedure_s,
-            c.glue,
-            self.plant_p,
-            self.plant_s,
-            self.cutter_p,
-            self.cutter_s,
-            self.head_p,
-            self.head_samples,
-            self.fault_p,
-            self.fault_s,
-            self.detect_masks,
-            self.seed,
-            max_steps,
-            settle_steps,
-            summary,
-            detections,
-            events,
-            record,
-            record_every,
-        )
+        """Run :func:`run_procedure` on this procedure, in place.
+
+        Parameters
+        ----------
+        max_steps, settle_steps, out, record_every
+            As for :func:`run_procedure`.
+        """
+        run_procedure(self.arrays, max_steps, settle_steps, out, record_every)
 
 
 def step_limits(config: Config) -> tuple[int, int]:
-    """Longest run and the settling time after the end, in control steps."""
+    """Longest run and the settling time after the end, in control steps.
+
+    Parameters
+    ----------
+    config
+        The configuration (``procedure.timeout_s``, ``supervisor.retract_timeout_s``).
+
+    Returns
+    -------
+    max_steps, settle_steps
+        For :func:`run_procedure`.
+    """
     ts = config.simulation.control_period_s
     longest = config.procedure.timeout_s + config.supervisor.retract_timeout_s + 1.0
     return round(longest / ts), round(0.5 / ts)
-
-
-@dataclass
-class ProcedureEvent:
-    """A change of state or a new alarm."""
-
-    t_s: float
-    state: str
-    alarm: str
-
-    def as_dict(self) -> dict[str, Any]:
-        """The event as ``headmotion procedure --json`` prints it."""
-        return {"t_s": self.t_s, "state": self.state, "alarm": self.alarm}
 
 
 @dataclass
@@ -570,7 +538,13 @@ class Detection:
         return self.observable_s is not None
 
     def as_dict(self) -> dict[str, Any]:
-        """The detection as ``headmotion procedure --json`` prints it."""
+        """The detection as ``headmotion procedure --json`` prints it.
+
+        Returns
+        -------
+        dict
+            The fault's label and the times.
+        """
         return {
             "fault": self.fault.label,
             "injected_s": self.injected_s,
@@ -610,11 +584,28 @@ class ProcedureResult:
         return self.procedure_state
 
     def column(self, name: str) -> NDArray[np.float64]:
-        """One recorded column by name (see :data:`RECORD_COLUMNS`)."""
+        """One recorded column by name.
+
+        Parameters
+        ----------
+        name
+            One of :data:`RECORD_COLUMNS`.
+
+        Returns
+        -------
+        numpy.ndarray
+            The column.
+        """
         return self.timeseries[:, RECORD_COLUMNS.index(name)]
 
     def summary(self) -> dict[str, Any]:
-        """The result as ``headmotion procedure --json`` prints it."""
+        """The result as ``headmotion procedure --json`` prints it.
+
+        Returns
+        -------
+        dict
+            Success, reason, states, events, detections and the truth during (c)-(d).
+        """
         return {
             "success": self.success,
             "reason": self.reason,
@@ -637,43 +628,75 @@ class ProcedureResult:
         }
 
 
+def truth_verdict(
+    config: Config, verdict: Verdict, summary: NDArray[np.float64]
+) -> tuple[bool, str]:
+    """Success and reason: the device's own verdict, then the checks only the truth allows.
+
+    Parameters
+    ----------
+    config
+        The configuration (``[procedure]``'s success thresholds).
+    verdict
+        The device's verdict (:func:`~headmotion.procedure.outcome.device_verdict`).
+    summary
+        The kernel's :class:`Summary` of the truth.
+
+    Returns
+    -------
+    success, reason
+        Success needs the device's success, steps (c)-(d) run, and the true relative motion
+        and contact force within the thresholds during them.
+    """
+    if not verdict.success:
+        return False, verdict.reason
+    procedure = config.procedure
+    relative = float(summary[SUMMARY.engaged_max_relative])
+    low, high = float(summary[SUMMARY.engaged_min_force]), float(summary[SUMMARY.engaged_max_force])
+    if summary[SUMMARY.engaged_steps] <= 0:
+        return False, "steps (c)-(d) never ran"
+    if relative > procedure.relative_motion_max_mm:
+        return False, (
+            f"true relative motion {relative * 1000:.1f} um beyond "
+            f"procedure.relative_motion_max_mm = {procedure.relative_motion_max_mm} mm in (c)-(d)"
+        )
+    if low < procedure.contact_force_min_n or high > procedure.contact_force_max_n:
+        return False, (
+            f"true contact force {low:.4f}-{high:.4f} N outside [{procedure.contact_force_min_n}, "
+            f"{procedure.contact_force_max_n}] N in (c)-(d)"
+        )
+    return True, verdict.reason
+
+
 def interpret(
     config: Config,
     scenario: ProcedureScenario,
-    summary: NDArray[np.float64],
-    detections: NDArray[np.float64],
-    events: NDArray[np.float64],
+    out: ProcedureOutputs,
     timeseries: NDArray[np.float64] | None = None,
 ) -> ProcedureResult:
-    """Turn the kernel's arrays for one procedure into a :class:`ProcedureResult`."""
+    """Turn the kernel's arrays for one procedure into a :class:`ProcedureResult`.
+
+    Parameters
+    ----------
+    config
+        The configuration.
+    scenario
+        The procedure, its controller state at the end.
+    out
+        What the kernel wrote for it.
+    timeseries
+        The recorded rows to keep, if any.
+
+    Returns
+    -------
+    ProcedureResult
+        The outcome.
+    """
     ts = config.simulation.control_period_s
-    ps = scenario.controller.procedure_s
-    ss = scenario.controller.supervisor_s
-    procedure_state = steps.STATE_NAMES[int(ps[steps.STATE.step])]
-    supervisor_state = sup.MODE_NAMES[int(ss[sup.STATE.mode])]
-    cause = sup.alarm_names(int(ss[sup.STATE.cause]))
-    n_events = min(int(summary[SUMMARY.events]), events.shape[0])
-    event_list = []
-    step_times: dict[str, list[float]] = {}
-    for row in events[:n_events]:
-        t = float(row[EVENT.step]) * ts
-        state = int(row[EVENT.procedure_state])
-        mode = int(row[EVENT.supervisor_state])
-        name = steps.STATE_NAMES[state] if mode == sup.ARMED else sup.MODE_NAMES[mode]
-        event_list.append(
-            ProcedureEvent(t, name, ",".join(sup.alarm_names(int(row[EVENT.alarms]))))
-        )
-        letter = steps.STEP_LETTERS[state]
-        if letter and mode == sup.ARMED:
-            step_times.setdefault(letter, [t, t])
+    summary, detections = out.summary, out.detections
+    verdict = outcome.device_verdict(scenario.arrays.controller_s)
+    rows = out.events[: min(int(summary[SUMMARY.events]), out.events.shape[0])]
     end_s = float(summary[SUMMARY.steps]) * ts
-    # each step lasts from its first event to the next step's first event
-    letters = sorted(step_times)
-    spans = {}
-    for i, letter in enumerate(letters):
-        start = step_times[letter][0]
-        stop = step_times[letters[i + 1]][0] if i + 1 < len(letters) else end_s
-        spans[letter] = (start, stop)
     detection_list = []
     for i, fault in enumerate(scenario.faults):
         seen, step = detections[i, DETECTION.observable], detections[i, DETECTION.detected]
@@ -683,50 +706,18 @@ def interpret(
         if step != NOT_DETECTED:
             latency = int(step) - (int(seen) if seen >= 0.0 else int(step))
         detection_list.append(Detection(fault, fault.time_s, observable, detected, latency))
-
-    procedure = config.procedure
-    done = procedure_state == "DONE"
-    device_ok = ps[steps.STATE.success] != 0.0
+    success, reason = truth_verdict(config, verdict, summary)
     engaged = summary[SUMMARY.engaged_steps] > 0
-    relative = float(summary[SUMMARY.engaged_max_relative])
-    low, high = float(summary[SUMMARY.engaged_min_force]), float(summary[SUMMARY.engaged_max_force])
-    if not done:
-        code = int(ps[steps.STATE.reason])
-        reason = steps.REASONS[code]
-        if code == steps.REASON_SAFETY and cause:
-            reason += f": {', '.join(cause)}"
-        success = False
-    elif not device_ok:
-        reason = "the device's own success criteria were broken during (c)-(d)"
-        success = False
-    elif not engaged:
-        reason = "steps (c)-(d) never ran"
-        success = False
-    elif relative > procedure.relative_motion_max_mm:
-        reason = (
-            f"true relative motion {relative * 1000:.1f} um beyond "
-            f"procedure.relative_motion_max_mm = {procedure.relative_motion_max_mm} mm in (c)-(d)"
-        )
-        success = False
-    elif low < procedure.contact_force_min_n or high > procedure.contact_force_max_n:
-        reason = (
-            f"true contact force {low:.4f}-{high:.4f} N outside [{procedure.contact_force_min_n}, "
-            f"{procedure.contact_force_max_n}] N in (c)-(d)"
-        )
-        success = False
-    else:
-        reason = steps.REASONS[steps.REASON_NONE]
-        success = True
     return ProcedureResult(
         success=success,
         reason=reason,
-        procedure_state=procedure_state,
-        supervisor_state=supervisor_state,
-        cause=cause,
+        procedure_state=verdict.procedure_state,
+        supervisor_state=verdict.supervisor_state,
+        cause=verdict.cause,
         max_true_force_n=float(summary[SUMMARY.max_true_force]),
-        engaged_max_force_n=high,
-        engaged_min_force_n=low,
-        engaged_max_relative_mm=relative,
+        engaged_max_force_n=float(summary[SUMMARY.engaged_max_force]),
+        engaged_min_force_n=float(summary[SUMMARY.engaged_min_force]),
+        engaged_max_relative_mm=float(summary[SUMMARY.engaged_max_relative]),
         engaged_rms_force_error_n=(
             math.sqrt(summary[SUMMARY.engaged_force_error_sq] / summary[SUMMARY.engaged_steps])
             if engaged
@@ -735,9 +726,9 @@ def interpret(
         non_finite_commands=int(summary[SUMMARY.non_finite_commands]),
         out_of_range_commands=int(summary[SUMMARY.out_of_range_commands]),
         duration_s=end_s,
-        events=event_list,
+        events=outcome.events_from_rows(rows, ts),
         detections=detection_list,
-        step_times=spans,
+        step_times=outcome.step_spans(rows, ts, end_s),
         timeseries=timeseries if timeseries is not None else np.zeros((0, N_RECORD)),
     )
 
@@ -758,7 +749,7 @@ def simulate_procedure(
     config
         The configuration (``[procedure]``, ``[cutter]``, ``[supervisor]`` and the loop).
     mode
-        The compensation mode engaged from the touch on: ``Mode.FORCE`` or ``Mode.FORCE_DOB``.
+        The compensation mode engaged from the touch on (any but ``Mode.NONE``).
     head_motion
         The membrane motion d(t) from the start of the procedure.
     fault_list
@@ -767,17 +758,23 @@ def simulate_procedure(
         Noise seed; defaults to ``config.simulation.seed``.
     record, record_every
         Whether to keep the time series (:data:`RECORD_COLUMNS`), and its decimation.
+
+    Returns
+    -------
+    ProcedureResult
+        The outcome.
+
+    Raises
+    ------
+    UserError
+        When the procedure does not fit the config's safety limits, or ``mode`` is none.
     """
     scenario = ProcedureScenario.build(config, mode, head_motion, fault_list, seed)
     max_steps, settle_steps = step_limits(config)
-    rows = (max_steps + record_every - 1) // record_every if record else 0
-    timeseries = np.zeros((rows, N_RECORD))
-    summary = np.zeros(N_SUMMARY)
-    detections = np.zeros((faults.MAX_FAULTS, N_DETECTION))
-    events = np.zeros((MAX_EVENTS, N_EVENT))
-    scenario.run(max_steps, settle_steps, summary, detections, events, timeseries, record_every)
-    n_rows = (int(summary[SUMMARY.steps]) + record_every - 1) // record_every if record else 0
-    return interpret(config, scenario, summary, detections, events, timeseries[:n_rows])
+    out = procedure_outputs(max_steps, record_every, record)
+    scenario.run(max_steps, settle_steps, out, record_every)
+    n_rows = (int(out.summary[SUMMARY.steps]) + record_every - 1) // record_every if record else 0
+    return interpret(config, scenario, out, out.record[:n_rows])
 
 
 def run_procedures(
@@ -788,65 +785,41 @@ def run_procedures(
 ) -> list[ProcedureResult]:
     """Run many procedures on all cores with :func:`run_procedure_batch`, chunk by chunk.
 
-    ``on_chunk`` is called with the number of procedures finished after each chunk (for a
-    progress bar). The results equal those of :func:`simulate_procedure` one by one.
+    Parameters
+    ----------
+    config
+        The configuration the procedures share (their step limits).
+    scenarios
+        The procedures; each is left with its controller's and plant's final states.
+    chunk_size
+        Procedures per batch.
+    on_chunk
+        Called with the number of procedures finished after each chunk (a progress bar).
+
+    Returns
+    -------
+    list of ProcedureResult
+        One per procedure, equal to those of :func:`simulate_procedure` one by one.
     """
     max_steps, settle_steps = step_limits(config)
     results: list[ProcedureResult] = []
     for start in range(0, len(scenarios), chunk_size):
         chunk = scenarios[start : start + chunk_size]
         n = len(chunk)
-        width = max(len(s.head_samples) for s in chunk)
-
-        def stack(values: list[NDArray[np.float64]]) -> NDArray[np.float64]:
-            return np.ascontiguousarray(np.stack(values))
-
-        heads = np.zeros((n, width))
-        for i, scenario in enumerate(chunk):
-            heads[i, : len(scenario.head_samples)] = scenario.head_samples
-        controller = {
-            name: stack([getattr(s.controller, name) for s in chunk])
-            for name in ControllerArrays.__dataclass_fields__
-        }
-        plant = {
-            name: stack([getattr(s, name) for s in chunk])
-            for name in ("plant_p", "plant_s", "cutter_p", "cutter_s", "head_p")
-        }
-        fault_arrays = {
-            name: stack([getattr(s, name) for s in chunk])
-            for name in ("fault_p", "fault_s", "detect_masks")
-        }
-        summary = np.zeros((n, N_SUMMARY))
-        detections = np.zeros((n, faults.MAX_FAULTS, N_DETECTION))
-        events = np.zeros((n, MAX_EVENTS, N_EVENT))
-        run_procedure_batch(
-            controller["cascade_p"],
-            controller["cascade_s"],
-            controller["supervisor_p"],
-            controller["supervisor_s"],
-            controller["procedure_p"],
-            controller["procedure_s"],
-            controller["glue"],
-            plant["plant_p"],
-            plant["plant_s"],
-            plant["cutter_p"],
-            plant["cutter_s"],
-            plant["head_p"],
-            heads,
-            fault_arrays["fault_p"],
-            fault_arrays["fault_s"],
-            fault_arrays["detect_masks"],
-            np.array([s.seed for s in chunk], dtype=np.int64),
-            max_steps,
-            settle_steps,
-            summary,
-            detections,
-            events,
+        batch = stack_batch([s.arrays for s in chunk])
+        out = ProcedureOutputs(
+            summary=np.zeros((n, N_SUMMARY)),
+            detections=np.zeros((n, faults.MAX_FAULTS, N_DETECTION)),
+            events=np.zeros((n, MAX_EVENTS, N_EVENT)),
+            record=np.zeros((n, 0, N_RECORD)),
         )
+        run_procedure_batch(batch, max_steps, settle_steps, out)
         for i, scenario in enumerate(chunk):
-            for name in ControllerArrays.__dataclass_fields__:
-                setattr(scenario.controller, name, controller[name][i])
-            results.append(interpret(config, scenario, summary[i], detections[i], events[i]))
+            scenario.arrays = scenario.arrays._replace(
+                controller_s=batch.controller_s[i], plant_s=batch.plant_s[i]
+            )
+            one = ProcedureOutputs(out.summary[i], out.detections[i], out.events[i], out.record[i])
+            results.append(interpret(config, scenario, one))
         if on_chunk is not None:
             on_chunk(len(results))
     return results

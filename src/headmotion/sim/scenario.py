@@ -26,12 +26,11 @@ from numpy.typing import NDArray
 
 from headmotion.config import Config
 from headmotion.control.cascade import Cascade, Mode
-from headmotion.plant import sensors
 from headmotion.plant.contact import MembraneModel
 from headmotion.plant.head import HeadMotion
 from headmotion.plant.sensors import SensorModel
-from headmotion.plant.stage import StageModel
-from headmotion.sim import kernel
+from headmotion.sim import kernel, plant
+from headmotion.sim.kernel import ScenarioArrays
 
 
 @dataclass(frozen=True)
@@ -53,7 +52,13 @@ class Metrics:
     contact_lost_s: float
 
     def summary(self) -> dict[str, Any]:
-        """The metrics printed by ``headmotion simulate --json``."""
+        """The metrics printed by ``headmotion simulate --json``.
+
+        Returns
+        -------
+        dict
+            The mode and the main metrics.
+        """
         return {
             "mode": self.mode,
             "rms_force_error_n": self.rms_force_error_n,
@@ -72,73 +77,81 @@ class SimulationResult:
     timeseries: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, kernel.N_RECORD)))
 
     def column(self, name: str) -> NDArray[np.float64]:
-        """One recorded column by name (see :data:`~headmotion.sim.kernel.RECORD_COLUMNS`)."""
+        """One recorded column by name.
+
+        Parameters
+        ----------
+        name
+            One of :data:`~headmotion.sim.kernel.RECORD_COLUMNS`.
+
+        Returns
+        -------
+        numpy.ndarray
+            The column.
+        """
         return self.timeseries[:, kernel.RECORD_COLUMNS.index(name)]
-
-
-@dataclass(frozen=True)
-class ScenarioArrays:
-    """Everything :func:`~headmotion.sim.kernel.run_scenario` needs, as plain arrays."""
-
-    control_p: NDArray[np.float64]
-    control_s: NDArray[np.float64]
-    plant_p: NDArray[np.float64]
-    plant_s: NDArray[np.float64]
-    head_p: NDArray[np.float64]
-    head_samples: NDArray[np.float64]
-    mode: int
-    seed: int
-
-
-def plant_params(config: Config) -> NDArray[np.float64]:
-    """The packed plant parameters: stage, membrane, force sensor and encoder."""
-    p = np.zeros(kernel.N_PLANT_PARAMS)
-    p[kernel.CONTROL_PERIOD] = config.simulation.control_period_s
-    p[kernel.SUBSTEPS] = config.simulation.plant_substeps
-    p[kernel.STAGE : kernel.CONTACT] = StageModel.from_config(config).params()
-    p[kernel.CONTACT : kernel.FORCE_SENSOR] = MembraneModel.from_config(config).params()
-    p[kernel.FORCE_SENSOR : kernel.ENCODER] = SensorModel.force_sensor(config).params()
-    p[kernel.ENCODER : kernel.N_PLANT_PARAMS] = SensorModel.encoder(config).params()
-    return p
 
 
 def build_scenario(
     config: Config, mode: Mode, head_motion: HeadMotion, seed: int | None = None
 ) -> ScenarioArrays:
-    """Arrays for one scenario, in equilibrium contact at the desired force."""
+    """The kernel's bundle for one scenario, in equilibrium contact at the desired force.
+
+    Parameters
+    ----------
+    config
+        The configuration.
+    mode
+        The compensation mode.
+    head_motion
+        The membrane motion d(t).
+    seed
+        Noise seed; defaults to ``config.simulation.seed``.
+
+    Returns
+    -------
+    ScenarioArrays
+        The bundle.
+    """
     membrane = MembraneModel.from_config(config)
-    stage_model = StageModel.from_config(config)
     controller = Cascade.from_config(config, mode)
     force_sensor = SensorModel.force_sensor(config)
-    encoder = SensorModel.encoder(config)
 
-    head_p, head_samples = head_motion.program(config.simulation.control_period_s)
     head0 = float(head_motion.position(np.zeros(1))[0])
     # The loop regulates the *measured* force, so a sensor bias shifts the true preload.
     true_force0 = controller.desired_force - force_sensor.bias
     indentation0 = true_force0 / membrane.dc_stiffness
     position0 = head0 + indentation0
-
-    plant_s = np.zeros(kernel.N_PLANT_STATE)
-    plant_s[kernel.STAGE_STATE : kernel.CONTACT_STATE] = stage_model.initial_state(position0)
-    plant_s[kernel.CONTACT_STATE : kernel.N_PLANT_STATE] = membrane.initial_state(indentation0)
-    measured_position = float(sensors.sensor_reading(encoder.params(), position0, 0.0))
-    measured_force = float(sensors.sensor_reading(force_sensor.params(), true_force0, 0.0))
+    rig = plant.build_plant(config, head_motion, position0, indentation0)
+    measured_position = plant.encoder_reading(rig.params, rig.state)
+    measured_force = plant.force_reading(rig.params, true_force0)
     control_s = controller.initial_state(mode, measured_position, measured_force)
     return ScenarioArrays(
         control_p=controller.params(),
         control_s=control_s,
-        plant_p=plant_params(config),
-        plant_s=plant_s,
-        head_p=head_p,
-        head_samples=head_samples,
+        plant_p=rig.params,
+        plant_s=rig.state,
+        head_samples=rig.head_samples,
         mode=int(mode),
         seed=config.simulation.seed if seed is None else seed,
     )
 
 
 def window_steps(config: Config, duration_s: float, window_start_s: float) -> tuple[int, int]:
-    """Number of control steps and the first step of the metrics window."""
+    """Number of control steps and the first step of the metrics window.
+
+    Parameters
+    ----------
+    config
+        The configuration (the control period).
+    duration_s, window_start_s
+        The run's length and the window's start, s.
+
+    Returns
+    -------
+    n_steps, first
+        Control steps in the run, and the window's first step (within the run).
+    """
     ts = config.simulation.control_period_s
     n_steps = round(duration_s / ts)
     return n_steps, min(round(window_start_s / ts), max(n_steps - 1, 0))
@@ -147,19 +160,37 @@ def window_steps(config: Config, duration_s: float, window_start_s: float) -> tu
 def metrics_from_sums(
     sums: NDArray[np.float64], mode: Mode, ts: float, window: tuple[float, float]
 ) -> Metrics:
-    """Turn the kernel's window sums into :class:`Metrics`."""
-    n = max(sums[kernel.WINDOW_STEPS], 1.0)
+    """Turn the kernel's window sums into :class:`Metrics`.
+
+    Parameters
+    ----------
+    sums
+        One scenario's :class:`~headmotion.sim.kernel.MetricSums`.
+    mode
+        Its mode.
+    ts
+        The control period, s.
+    window
+        The window's start and end, s.
+
+    Returns
+    -------
+    Metrics
+        The metrics.
+    """
+    m = kernel.METRIC
+    n = max(sums[m.window_steps], 1.0)
     return Metrics(
         mode=mode.label,
         window_s=window,
-        rms_force_error_n=math.sqrt(sums[kernel.FORCE_ERROR_SQ] / n),
-        max_force_error_n=float(sums[kernel.FORCE_ERROR_MAX]),
-        mean_force_error_n=float(sums[kernel.FORCE_ERROR_SUM] / n),
-        rms_true_force_error_n=math.sqrt(sums[kernel.TRUE_FORCE_ERROR_SQ] / n),
-        max_true_force_error_n=float(sums[kernel.TRUE_FORCE_ERROR_MAX]),
-        rms_estimation_error_um=1000.0 * math.sqrt(sums[kernel.ESTIMATE_ERROR_SQ] / n),
-        max_estimation_error_um=1000.0 * float(sums[kernel.ESTIMATE_ERROR_MAX]),
-        contact_lost_s=float(sums[kernel.CONTACT_LOST_STEPS] * ts),
+        rms_force_error_n=math.sqrt(sums[m.force_error_sq] / n),
+        max_force_error_n=float(sums[m.force_error_max]),
+        mean_force_error_n=float(sums[m.force_error_sum] / n),
+        rms_true_force_error_n=math.sqrt(sums[m.true_force_error_sq] / n),
+        max_true_force_error_n=float(sums[m.true_force_error_max]),
+        rms_estimation_error_um=1000.0 * math.sqrt(sums[m.estimate_error_sq] / n),
+        max_estimation_error_um=1000.0 * float(sums[m.estimate_error_max]),
+        contact_lost_s=float(sums[m.contact_lost_steps] * ts),
     )
 
 
@@ -180,7 +211,7 @@ def simulate(
     config
         The configuration.
     mode
-        ``Mode.NONE``, ``Mode.FORCE`` or ``Mode.FORCE_DOB``.
+        Any compensation mode (:class:`~headmotion.control.cascade.Mode`).
     head_motion
         The membrane motion d(t).
     duration_s, window_start_s
@@ -189,6 +220,11 @@ def simulate(
         Whether to keep the time series, and the decimation of the recording.
     seed
         Noise seed; defaults to ``config.simulation.seed``.
+
+    Returns
+    -------
+    SimulationResult
+        The metrics and, with ``record``, the time series.
     """
     duration = config.experiment.duration_s if duration_s is None else duration_s
     window_start = config.experiment.window_start_s if window_start_s is None else window_start_s
@@ -197,21 +233,7 @@ def simulate(
     rows = (n_steps + record_every - 1) // record_every if record else 0
     timeseries = np.zeros((rows, kernel.N_RECORD))
     sums = np.zeros(kernel.N_METRICS)
-    kernel.run_scenario(
-        arrays.control_p,
-        arrays.control_s,
-        arrays.plant_p,
-        arrays.plant_s,
-        arrays.head_p,
-        arrays.head_samples,
-        arrays.mode,
-        n_steps,
-        arrays.seed,
-        first,
-        sums,
-        timeseries,
-        record_every,
-    )
+    kernel.run_scenario(arrays, n_steps, first, sums, timeseries, record_every)
     ts = config.simulation.control_period_s
     metrics = metrics_from_sums(sums, mode, ts, (first * ts, n_steps * ts))
     return SimulationResult(metrics, timeseries)

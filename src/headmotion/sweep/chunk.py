@@ -15,12 +15,10 @@ motion (the replicates of a grid point differ only in their noise seed) are buil
 from __future__ import annotations
 
 import contextlib
-import copy
-import dataclasses
 import functools
 import json
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,11 +26,14 @@ import numpy as np
 import pyarrow as pa
 
 from headmotion.config import Config
-from headmotion.plant.head import HeadMotion, parse_head_motion
+from headmotion.layout import stack_batch
+from headmotion.plant.head import HeadMotion, parse_head_motion, with_phase
 from headmotion.sim import kernel
+from headmotion.sim.procedure import ProcedureScenario, run_procedures
 from headmotion.sim.scenario import ScenarioArrays, build_scenario, metrics_from_sums, window_steps
 from headmotion.sweep import metrics as catalogue
-from headmotion.sweep.spec import JSON, Scenario, SweepPlan
+from headmotion.sweep.plan import Scenario, SweepPlan
+from headmotion.sweep.schema import JSON
 
 METADATA_KEY = b"headmotion.sweep"
 ARROW_TYPES = {
@@ -108,8 +109,6 @@ class Builder:
         spec = self.plan.head_motion_spec(scenario, self.config(scenario))
         motion = parse_head_motion(spec)
         if scenario.phase_rad is not None:
-            from headmotion.experiments.faults import with_phase
-
             motion = with_phase(motion, scenario.phase_rad)
         return spec, motion
 
@@ -121,21 +120,18 @@ class Builder:
             if self.plan.kind == catalogue.SIMULATION:
                 self._arrays[key] = build_scenario(config, scenario.mode, motion)
             else:
-                from headmotion.sim.procedure import ProcedureScenario
-
                 self._arrays[key] = ProcedureScenario.build(config, scenario.mode, motion)
         return self._arrays[key]
 
     def simulation(self, scenario: Scenario) -> ScenarioArrays:
         """Kernel arrays (shared with same-config scenarios; :func:`run_batch` gets copies)."""
         arrays: ScenarioArrays = self._template(scenario)
-        return dataclasses.replace(arrays, seed=scenario.seed)
+        return arrays._replace(seed=scenario.seed)
 
-    def procedure(self, scenario: Scenario) -> Any:
+    def procedure(self, scenario: Scenario) -> ProcedureScenario:
         """A fresh :class:`~headmotion.sim.procedure.ProcedureScenario` (the run changes it)."""
-        procedure = copy.deepcopy(self._template(scenario))
-        procedure.seed = scenario.seed
-        return procedure
+        template: ProcedureScenario = self._template(scenario)
+        return template.with_seed(scenario.seed)
 
     def stability(self, scenario: Scenario) -> tuple[bool, float]:
         """The linear loop's stability and rightmost pole, for the config and mode."""
@@ -164,10 +160,6 @@ def build_one(plan: SweepPlan, scenario: Scenario) -> None:
         builder.procedure(scenario)
 
 
-def _stack(values: Sequence[np.ndarray]) -> np.ndarray:
-    return np.ascontiguousarray(np.stack(values))
-
-
 def _simulate(plan: SweepPlan, scenarios: list[Scenario], builder: Builder) -> list[dict[str, Any]]:
     # one run_batch per (length, window, period): the kernel takes them as scalars
     groups: dict[tuple[int, int, float], list[int]] = {}
@@ -181,25 +173,9 @@ def _simulate(plan: SweepPlan, scenarios: list[Scenario], builder: Builder) -> l
         arrays.append(builder.simulation(scenario))
     outcomes: list[dict[str, Any]] = [{} for _ in scenarios]
     for (n_steps, first, ts), members in groups.items():
-        chosen = [arrays[i] for i in members]
-        width = max(len(a.head_samples) for a in chosen)
-        heads = np.zeros((len(chosen), width))
-        for row, a in enumerate(chosen):
-            heads[row, : len(a.head_samples)] = a.head_samples
-        sums = np.zeros((len(chosen), kernel.N_METRICS))
-        kernel.run_batch(
-            _stack([a.control_p for a in chosen]),
-            _stack([a.control_s for a in chosen]),
-            _stack([a.plant_p for a in chosen]),
-            _stack([a.plant_s for a in chosen]),
-            _stack([a.head_p for a in chosen]),
-            heads,
-            np.array([a.mode for a in chosen], dtype=np.int64),
-            n_steps,
-            np.array([a.seed for a in chosen], dtype=np.int64),
-            first,
-            sums,
-        )
+        batch = stack_batch([arrays[i] for i in members])
+        sums = np.zeros((len(members), kernel.N_METRICS))
+        kernel.run_batch(batch, n_steps, first, sums)
         for row, position in enumerate(members):
             mode = scenarios[position].mode
             metrics = metrics_from_sums(sums[row], mode, ts, (first * ts, n_steps * ts))
@@ -219,8 +195,6 @@ def _group_key(config: Config) -> str:
 def _procedures(
     plan: SweepPlan, scenarios: list[Scenario], builder: Builder
 ) -> list[dict[str, Any]]:
-    from headmotion.sim.procedure import run_procedures
-
     groups: dict[str, list[int]] = {}
     for position, scenario in enumerate(scenarios):
         groups.setdefault(_group_key(builder.config(scenario)), []).append(position)

@@ -40,7 +40,7 @@ from headmotion.sweep.chunk import (
     n_chunks,
     run_chunk,
 )
-from headmotion.sweep.spec import SweepPlan
+from headmotion.sweep.plan import SweepPlan
 
 CHUNKS = "chunks"
 MANIFEST = "spec.json"
@@ -354,7 +354,7 @@ def run_sweep(
     Parameters
     ----------
     plan
-        The checked sweep (:func:`headmotion.sweep.spec.load_spec`).
+        The checked sweep (:func:`headmotion.sweep.check.load_spec`).
     out
         The output directory.
     executor

@@ -1,7 +1,7 @@
 """What a sweep found: ``summary.json`` and the figures, from ``results.parquet`` alone.
 
 The summary holds the success rate with its 95% Wilson interval (the success-rate study's
-:func:`~headmotion.experiments.success.wilson`), the same per grid point and per value of
+:func:`~headmotion.statistics.wilson`), the same per grid point and per value of
 each swept parameter, quantiles of every numeric metric (the RMS force error first), the most
 common failure reasons and the worst cases. It depends on the rows only, so a resumed sweep,
 or one run on a cluster, writes the same file.
@@ -20,10 +20,11 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from headmotion.experiments.success import wilson
 from headmotion.io import write_text
+from headmotion.statistics import wilson
 from headmotion.sweep import metrics as catalogue
-from headmotion.sweep.spec import MODE, Heatmap, SweepPlan
+from headmotion.sweep.plan import SweepPlan
+from headmotion.sweep.schema import MODE, Heatmap
 
 SUMMARY = "summary.json"
 DISTRIBUTIONS = "distributions.png"

@@ -9,9 +9,9 @@ import pyarrow as pa
 import pytest
 from scipy.stats import binomtest
 
-from headmotion.sweep.report import summarize, worst_cases, write_figures
+from headmotion.report.sweep import summarize, worst_cases, write_figures
+from headmotion.sweep.plan import SweepPlan
 from headmotion.sweep.run import InProcess, run_sweep
-from headmotion.sweep.spec import SweepPlan
 from tests.sweep.specs import SIMULATION, plan_of
 
 REPORTED = (

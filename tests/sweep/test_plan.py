@@ -10,7 +10,9 @@ import pytest
 
 from headmotion.control.cascade import Mode
 from headmotion.errors import UserError
-from headmotion.sweep.spec import GridRange, SweepPlan, load_spec
+from headmotion.sweep.check import load_spec
+from headmotion.sweep.plan import SweepPlan
+from headmotion.sweep.schema import GridRange
 from tests.sweep.specs import SIMULATION, plan_of, write
 
 

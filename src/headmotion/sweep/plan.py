@@ -1,33 +1,4 @@
-"""The sweep spec (TOML) and the plan it defines: scenario index → parameters, seed, config.
-
-A spec has six tables; only ``[sweep]`` settings have defaults worth knowing::
-
-    [sweep]
-    kind = "simulation"      # or "procedure": each scenario is a whole procedure
-    samples = 4              # scenarios per grid point, each with its own seed and draws
-    seed = 1
-    preset = "paper"         # base config; `config = "file.toml"` adds a partial config
-    metrics = ["rms_force_error_n", "stable"]   # default: the kind's own metrics
-    paired = true            # replicate r of every grid point shares its seed and draws
-
-    [fixed]                  # one value for every scenario
-    mode = "force+dob"
-    head_motion = "sine:0.2:{head.amplitude_mm}"
-
-    [grid]                   # the cartesian product of these
-    "dob.natural_frequency_hz" = {start = 1, stop = 16, num = 9, scale = "log"}
-    "membrane.stiffness_ratio" = [0.5, 1.0, 2.0]
-
-    [random]                 # drawn per scenario
-    "head.amplitude_mm" = {distribution = "uniform", low = 0.5, high = 1.5}
-
-    [success]                # conditions on metrics; a simulation's default: contact kept
-    rms_force_error_n = {max = 0.005}
-    stable = true
-
-    [report]                 # figures and worst cases; not part of the results' identity
-    heatmaps = [{x = "dob.natural_frequency_hz", y = "membrane.stiffness_ratio",
-                 metric = "rms_force_error_n"}]
+"""The plan a sweep spec defines: scenario index → parameters, seed, config.
 
 Parameters are named ``mode`` (a label of :class:`~headmotion.control.cascade.Mode`),
 ``head_motion`` (a head-motion spec string, as ``--head-motion`` takes it, whose
@@ -49,260 +20,42 @@ import copy
 import hashlib
 import json
 import math
-import re
-import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import BaseModel, ValidationError
 
 from headmotion.config import PRESET_NAMES, Config, load_config, read_toml
-from headmotion.control.cascade import MODE_LABELS, Mode
+from headmotion.control.cascade import Mode
 from headmotion.errors import UserError
 from headmotion.sweep import metrics as catalogue
 from headmotion.sweep.metrics import BOOL, FLOAT, INT, NUMERIC, STRING
-
-SPEC_FORMAT = 1
-"""Bumped when the meaning of a spec changes, so old chunk files are not reused."""
-JSON = "json"
-"""Column type of a list-valued parameter: stored as its JSON text."""
-
-MODE = "mode"
-HEAD_MOTION = "head_motion"
-HEAD_PREFIX = "head."
-PHASE = "head.phase_rad"
-SEED_STREAM = "seed"
-SEED_HIGH = 2**31 - 1
-SECTIONS = ("sweep", "fixed", "grid", "random", "success", "report")
-RANGE_KEYS = frozenset({"start", "stop", "num", "step", "scale"})
-RESERVED = {
-    "simulation.seed": "each scenario's noise seed is drawn from sweep.seed",
-    "preset": "set sweep.preset",
-}
-PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
-HEAD_NAME = re.compile(r"head\.[A-Za-z_][A-Za-z0-9_]*")
-CONFIG_ERROR = re.compile(r"config: ([A-Za-z_]\w*\.[A-Za-z_]\w*) = ")
-
-
-def _mode_labels() -> list[str]:
-    return [MODE_LABELS[mode] for mode in Mode]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-def _finite(*values: float) -> None:
-    for value in values:
-        if not math.isfinite(value):
-            raise ValueError(f"{value} is not finite")
-
-
-class GridRange(_Strict):
-    """``{start, stop, num, scale}`` (``linear`` or ``log``) or ``{start, stop, step}``."""
-
-    start: float
-    stop: float
-    num: int | None = None
-    step: float | None = None
-    scale: Literal["linear", "log"] = "linear"
-
-    @model_validator(mode="after")
-    def _check(self) -> GridRange:
-        _finite(self.start, self.stop)
-        if (self.num is None) == (self.step is None):
-            raise ValueError("give exactly one of num and step")
-        if self.num is not None and self.num < 1:
-            raise ValueError(f"empty range: num = {self.num} (at least 1)")
-        if self.step is not None:
-            _finite(self.step)
-            if self.scale != "linear":
-                raise ValueError("step goes with a linear scale; use num for scale = 'log'")
-            if self.step <= 0.0 or self.stop < self.start:
-                raise ValueError(
-                    f"empty range: start = {self.start}, stop = {self.stop}, step = {self.step} "
-                    "(need step > 0 and stop >= start)"
-                )
-        if self.scale == "log" and not (self.start > 0.0 and self.stop > 0.0):
-            raise ValueError(f"a log range needs start and stop > 0, got {self.start}, {self.stop}")
-        return self
-
-    def values(self) -> list[float]:
-        """The grid values, in order."""
-        if self.step is not None:
-            count = math.floor((self.stop - self.start) / self.step * (1.0 + 1e-12)) + 1
-            return [self.start + i * self.step for i in range(count)]
-        assert self.num is not None
-        if self.scale == "log":
-            return [float(v) for v in np.geomspace(self.start, self.stop, self.num)]
-        return [float(v) for v in np.linspace(self.start, self.stop, self.num)]
-
-
-class Uniform(_Strict):
-    """Uniform on ``[low, high)``."""
-
-    distribution: Literal["uniform"]
-    low: float
-    high: float
-
-    @model_validator(mode="after")
-    def _check(self) -> Uniform:
-        _finite(self.low, self.high)
-        if not self.low < self.high:
-            raise ValueError(f"empty range: low = {self.low} must be below high = {self.high}")
-        return self
-
-    def draw(self, rng: np.random.Generator) -> float:
-        """One draw."""
-        return float(rng.uniform(self.low, self.high))
-
-
-class LogUniform(_Strict):
-    """Uniform in log on ``[low, high)``, ``0 < low < high``."""
-
-    distribution: Literal["loguniform"]
-    low: float = Field(gt=0.0)
-    high: float
-
-    @model_validator(mode="after")
-    def _check(self) -> LogUniform:
-        _finite(self.low, self.high)
-        if not self.low < self.high:
-            raise ValueError(f"empty range: low = {self.low} must be below high = {self.high}")
-        return self
-
-    def draw(self, rng: np.random.Generator) -> float:
-        """One draw."""
-        return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
-
-
-class Normal(_Strict):
-    """Normal with ``mean`` and standard deviation ``std > 0``."""
-
-    distribution: Literal["normal"]
-    mean: float
-    std: float = Field(gt=0.0)
-
-    @model_validator(mode="after")
-    def _check(self) -> Normal:
-        _finite(self.mean, self.std)
-        return self
-
-    def draw(self, rng: np.random.Generator) -> float:
-        """One draw."""
-        return float(rng.normal(self.mean, self.std))
-
-
-class LogNormal(_Strict):
-    """Log-normal with ``median > 0`` and log standard deviation ``sigma > 0``."""
-
-    distribution: Literal["lognormal"]
-    median: float = Field(gt=0.0)
-    sigma: float = Field(gt=0.0)
-
-    @model_validator(mode="after")
-    def _check(self) -> LogNormal:
-        _finite(self.median, self.sigma)
-        return self
-
-    def draw(self, rng: np.random.Generator) -> float:
-        """One draw."""
-        return float(self.median * math.exp(rng.normal(0.0, self.sigma)))
-
-
-class Integers(_Strict):
-    """Whole numbers uniform on ``low..high``, both included."""
-
-    distribution: Literal["integers"]
-    low: int
-    high: int
-
-    @model_validator(mode="after")
-    def _check(self) -> Integers:
-        if not self.low <= self.high:
-            raise ValueError(f"empty range: low = {self.low} is above high = {self.high}")
-        return self
-
-    def draw(self, rng: np.random.Generator) -> int:
-        """One draw."""
-        return int(rng.integers(self.low, self.high + 1))
-
-
-class Choice(_Strict):
-    """One of ``values``, each equally likely."""
-
-    distribution: Literal["choice"]
-    values: list[Any] = Field(min_length=1)
-
-    def draw(self, rng: np.random.Generator) -> Any:
-        """One draw."""
-        return self.values[int(rng.integers(len(self.values)))]
-
-
-Distribution = Annotated[
-    Uniform | LogUniform | Normal | LogNormal | Integers | Choice,
-    Field(discriminator="distribution"),
-]
-DISTRIBUTIONS = ("uniform", "loguniform", "normal", "lognormal", "integers", "choice")
-_DISTRIBUTION: TypeAdapter[Any] = TypeAdapter(Distribution)
-
-
-class SweepSettings(_Strict):
-    """``[sweep]``: the kind of scenario, how many, the seed, the base config, the metrics."""
-
-    kind: Literal["simulation", "procedure"] = "simulation"
-    samples: int = Field(default=1, ge=1)
-    seed: int = Field(default=1, ge=0)
-    preset: str | None = None
-    config: str | None = None
-    metrics: list[str] | None = None
-    paired: bool = True
-    chunk_size: int = Field(default=64, ge=1)
-
-
-class Heatmap(_Strict):
-    """A heatmap of ``metric`` (or ``success``: the success rate) over two swept parameters.
-
-    Cells aggregate every scenario at that (x, y) with ``statistic``; a random parameter is
-    binned. ``facet`` draws one panel per value of a third parameter (``mode`` by default,
-    when it varies and is not an axis).
-    """
-
-    x: str
-    y: str
-    metric: str = "success"
-    statistic: Literal["median", "mean", "min", "max"] = "median"
-    facet: str | None = None
-
-
-class ReportSettings(_Strict):
-    """``[report]``: figures and worst cases. Changing it never changes the results."""
-
-    heatmaps: list[Heatmap] = []
-    worst: int = Field(default=10, ge=0)
-    worst_by: str | None = None
-    quantiles: list[float] = [0.05, 0.25, 0.5, 0.75, 0.95]
-
-    @model_validator(mode="after")
-    def _check(self) -> ReportSettings:
-        for q in self.quantiles:
-            if not 0.0 <= q <= 1.0:
-                raise ValueError(f"quantiles must lie in [0, 1], got {q}")
-        return self
-
-
-class SpecFile(_Strict):
-    """The spec file's tables, before the parameters are interpreted."""
-
-    sweep: SweepSettings = SweepSettings()
-    fixed: dict[str, Any] = {}
-    grid: dict[str, Any] = {}
-    random: dict[str, Any] = {}
-    success: dict[str, Any] = {}
-    report: ReportSettings = ReportSettings()
+from headmotion.sweep.schema import (
+    DISTRIBUTION_ADAPTER,
+    DISTRIBUTIONS,
+    HEAD_MOTION,
+    HEAD_NAME,
+    HEAD_PREFIX,
+    JSON,
+    MODE,
+    PHASE,
+    PLACEHOLDER,
+    RANGE_KEYS,
+    RESERVED,
+    SECTIONS,
+    SEED_HIGH,
+    SEED_STREAM,
+    SPEC_FORMAT,
+    Choice,
+    GridRange,
+    Integers,
+    SpecFile,
+    mode_labels,
+    validation_line,
+)
 
 
 @dataclass(frozen=True)
@@ -416,31 +169,6 @@ def _format_value(value: Any) -> str:
     return str(value)
 
 
-def _pydantic_line(error: ValidationError, where: str, drop: int = 0) -> str:
-    # an unknown key is the likelier cause of a missing one (a misspelt name)
-    errors = sorted(error.errors(), key=lambda e: e["type"] != "extra_forbidden")
-    first = errors[0]
-    # drop the table name (in `where`) or the distribution tag pydantic puts in front
-    parts = list(first["loc"])[drop:]
-    if parts and parts[0] in DISTRIBUTIONS:
-        parts = parts[1:]
-    loc = ".".join(str(p) for p in parts)
-    kind = first["type"]
-    if kind == "extra_forbidden":
-        return f"{where}: unknown key '{loc}'"
-    if kind == "union_tag_not_found":
-        return f"{where}: needs distribution = one of {', '.join(DISTRIBUTIONS)}"
-    if kind == "union_tag_invalid":
-        tag = first.get("ctx", {}).get("tag", first.get("input"))
-        return f"{where}: unknown distribution {tag!r} (allowed: {', '.join(DISTRIBUTIONS)})"
-    message = str(first["msg"]).removeprefix("Value error, ")
-    if kind == "missing":
-        return f"{where}: missing '{loc}'"
-    if loc:
-        return f"{where}: {loc} = {first.get('input')!r}: {message}"
-    return f"{where}: {message}"
-
-
 def _infer_dtype(values: list[Any]) -> str | None:
     if all(isinstance(v, bool) for v in values):
         return BOOL
@@ -458,8 +186,9 @@ def _infer_dtype(values: list[Any]) -> str | None:
 class SweepPlan:
     """A validated spec: the parameters, the scenario count, and each scenario on demand.
 
-    Build it with :func:`load_spec` or :meth:`from_dict`. It is small and picklable: the Dask
-    executor ships it to the workers, which rebuild their chunk's scenarios from it.
+    Build it with :func:`~headmotion.sweep.check.load_spec` or :meth:`from_dict`. It is small
+    and picklable: the Dask executor ships it to the workers, which rebuild their chunk's
+    scenarios from it.
     """
 
     def __init__(
@@ -520,7 +249,7 @@ class SweepPlan:
         except ValidationError as exc:
             first = exc.errors()[0]["loc"]
             where = f"[{first[0]}]" if first else "spec"
-            raise fail(_pydantic_line(exc, where, drop=1 if first else 0)) from None
+            raise fail(validation_line(exc, where, drop=1 if first else 0)) from None
         kind = spec.sweep.kind
 
         file_data: dict[str, Any] = {}
@@ -756,53 +485,6 @@ class SweepPlan:
         draws = [self.draw(parameter, key) for key in keys]
         return sorted({min(draws), max(draws)})
 
-    def check(self) -> None:
-        """Check every parameter value against the config and the head-motion parser, and
-        build one scenario for every mode, before any work starts.
-
-        Raises
-        ------
-        UserError
-            ``sweep spec ORIGIN: [grid] membrane.stiffness_ratio = -1.0: config: ...``.
-        """
-        from headmotion.sweep.chunk import build_one  # the builders live with the runner
-
-        def fail(p: Parameter, scenario: Scenario, message: str) -> UserError:
-            # blame the parameter the config names, when it is another one of the spec's
-            named = CONFIG_ERROR.match(message)
-            culprit = self.by_name.get(named.group(1)) if named else None
-            if culprit is not None and culprit.name in scenario.values:
-                p = culprit
-            value = scenario.values.get(p.name, p.values[0] if p.values else None)
-            return UserError(f"{self.origin}: [{p.source}] {p.name} = {value!r}: {message}")
-
-        # swept values first: a bad one shows in scenario 0 and would look like a fixed one's
-        for p in sorted(self.parameters, key=lambda q: not q.swept):
-            for value in self.candidates(p):
-                if p.role == MODE:
-                    continue
-                scenario = self.scenario(0, {p.name: value})
-                try:
-                    config = self.config(scenario)
-                    if p.role in ("head", HEAD_MOTION) or p.name == PHASE:
-                        from headmotion.plant.head import parse_head_motion
-
-                        parse_head_motion(self.head_motion_spec(scenario, config))
-                    if self.kind == catalogue.PROCEDURE:
-                        from headmotion.procedure.controller import check_procedure_config
-
-                        check_procedure_config(config)
-                except UserError as exc:
-                    raise fail(p, scenario, str(exc)) from None
-        mode = self.by_name.get(MODE)
-        for value in self.candidates(mode) if mode is not None else ["force+dob"]:
-            scenario = self.scenario(0, {MODE: value})
-            try:
-                build_one(self, scenario)
-            except UserError as exc:
-                where = f"[{mode.source}] mode = {value!r}" if mode else "mode"
-                raise UserError(f"{self.origin}: {where}: {exc}") from None
-
 
 def _flatten(table: dict[str, Any], source: str) -> dict[str, Any]:
     """``{"membrane": {"stiffness_ratio": v}}`` (unquoted dotted TOML keys) → dotted names."""
@@ -871,9 +553,9 @@ def _parameter(
                 f"{{distribution = ..., ...}} (distributions: {', '.join(DISTRIBUTIONS)})"
             )
         try:
-            distribution = _DISTRIBUTION.validate_python(raw)
+            distribution = DISTRIBUTION_ADAPTER.validate_python(raw)
         except ValidationError as exc:
-            raise fail(_pydantic_line(exc, where)) from None
+            raise fail(validation_line(exc, where)) from None
         if isinstance(distribution, Choice):
             values = list(distribution.values)
         elif isinstance(distribution, Integers):
@@ -885,7 +567,7 @@ def _parameter(
             try:
                 values = GridRange.model_validate(raw).values()
             except ValidationError as exc:
-                raise fail(_pydantic_line(exc, where)) from None
+                raise fail(validation_line(exc, where)) from None
         elif isinstance(raw, list):
             values = list(raw)
             if not values:
@@ -904,13 +586,13 @@ def _parameter(
         values = [float(v) for v in values]
     if name == MODE:
         if dtype != STRING:
-            raise fail(f"{where}: modes are labels (allowed: {', '.join(_mode_labels())})")
+            raise fail(f"{where}: modes are labels (allowed: {', '.join(mode_labels())})")
         for label in values:
             try:
                 Mode.parse(str(label))
             except ValueError:
                 raise fail(
-                    f"{where}: unknown mode {label!r} (allowed: {', '.join(_mode_labels())})"
+                    f"{where}: unknown mode {label!r} (allowed: {', '.join(mode_labels())})"
                 ) from None
     if name == HEAD_MOTION and dtype != STRING:
         raise fail(f"{where}: head motions are spec strings such as 'sine:0.1:1'")
@@ -947,27 +629,3 @@ def _condition(metric: str, raw: Any, available: dict[str, str], kind: str, fail
             raise fail(f"{where}: empty range: min = {low} is above max = {high}")
         return Condition(metric, minimum=low, maximum=high)
     raise fail(f"{where}: expected {{min = ..., max = ...}} or true/false, got {raw!r}")
-
-
-def load_spec(path: str | Path, check: bool = True) -> SweepPlan:
-    """Read, validate and (with ``check``) pre-flight a sweep spec file.
-
-    Raises
-    ------
-    UserError
-        One line for an unreadable file, invalid TOML, or any problem of the spec.
-    """
-    path = Path(path)
-    origin = f"sweep spec {path}"
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise UserError(f"{origin}: cannot read it ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{origin}: not valid TOML: {exc}") from None
-    plan = SweepPlan.from_dict(data, origin, path.parent)
-    if check:
-        plan.check()
-    return plan
