@@ -82,7 +82,23 @@ class Mode(enum.IntEnum):
 
     @classmethod
     def parse(cls, text: str) -> Mode:
-        """A mode from its label (``none``, ``force``, ``force+dob``, ...)."""
+        """A mode from its label (``none``, ``force``, ``force+dob``, ...).
+
+        Parameters
+        ----------
+        text
+            The label.
+
+        Returns
+        -------
+        Mode
+            The mode.
+
+        Raises
+        ------
+        ValueError
+            When ``text`` is no mode's label.
+        """
         for mode, label in MODE_LABELS.items():
             if text == label:
                 return mode

@@ -51,6 +51,16 @@ def binomial_q(frequency_hz: float) -> Rational:
     """``Q3(s) = (3 tau s + 1)/(tau s + 1)^3`` with ``tau = 1/(2 pi f)``: numerator, denominator.
 
     ``1 - Q3 = tau^2 s^2 (tau s + 3)/(tau s + 1)^3``: a double zero at s = 0.
+
+    Parameters
+    ----------
+    frequency_hz
+        f, Hz.
+
+    Returns
+    -------
+    Rational
+        Q3(s) as (numerator, denominator), highest power first.
     """
     tau = 1.0 / (2.0 * math.pi * frequency_hz)
     numerator = (3.0 * tau, 1.0)
@@ -84,41 +94,100 @@ class LinearEstimator:
     method: Method = "tustin"
 
     def discrete(self) -> tuple[StateSpace, StateSpace]:
-        """E_x and E_F at the control rate."""
+        """E_x and E_F at the control rate.
+
+        Returns
+        -------
+        position, force
+            The discrete state-space models of E_x and E_F.
+        """
         return (
             _state_space(self.position_filter).discretize(self.ts, self.method),
             _state_space(self.force_filter).discretize(self.ts, self.method),
         )
 
     def filters(self) -> tuple[DigitalFilter, DigitalFilter]:
-        """The difference equations of E_x and E_F."""
+        """The difference equations of E_x and E_F.
+
+        Returns
+        -------
+        position, force
+            The digital filters of E_x and E_F.
+        """
         position, force = self.discrete()
         return DigitalFilter.from_state_space(position), DigitalFilter.from_state_space(force)
 
     def params(self) -> NDArray[np.float64]:
-        """The packed vector read by :func:`~headmotion.control.dob.dob_step`."""
+        """The packed vector read by :func:`~headmotion.control.dob.dob_step`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`~headmotion.control.dob.DobParams`: E_x, then E_F.
+        """
         position, force = self.filters()
         return np.concatenate([position.packed(), force.packed()])
 
     def initial_state(self, position: float, force: float) -> NDArray[np.float64]:
-        """Both filters settled at a constant position (mm) and force (N)."""
+        """Both filters settled at a constant position (mm) and force (N).
+
+        Parameters
+        ----------
+        position, force
+            The constant inputs, mm and N.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`~headmotion.control.dob.DobState`.
+        """
         position_filter, force_filter = self.filters()
         return np.concatenate(
             [position_filter.steady_state(position), force_filter.steady_state(force)]
         )
 
     def steady_estimate(self, position: float, force: float) -> float:
-        """The estimate for constant inputs: ``E_x(0) x - E_F(0) F``."""
+        """The estimate for constant inputs: ``E_x(0) x - E_F(0) F``.
+
+        Parameters
+        ----------
+        position, force
+            The constant inputs, mm and N.
+
+        Returns
+        -------
+        float
+            The estimate, mm.
+        """
         (bx, ax), (bf, af) = self.position_filter, self.force_filter
         return position * bx[-1] / ax[-1] - force * bf[-1] / af[-1]
 
     def transfer_functions(self) -> tuple[ct.TransferFunction, ct.TransferFunction]:
-        """E_x and E_F as python-control transfer functions (for the loop analysis)."""
+        """E_x and E_F as python-control transfer functions (for the loop analysis).
+
+        Returns
+        -------
+        position, force
+            E_x(s) and E_F(s).
+        """
         return _tf(self.position_filter), _tf(self.force_filter)
 
 
 def q_estimator(config: Config, q: Rational) -> LinearEstimator:
-    """The DOB structure with the low-pass ``q``: ``E_x = Q``, ``E_F = Q P_fn^-1``."""
+    """The DOB structure with the low-pass ``q``: ``E_x = Q``, ``E_F = Q P_fn^-1``.
+
+    Parameters
+    ----------
+    config
+        The configuration (the nominal membrane, the control period, the discretisation).
+    q
+        Q(s) as (numerator, denominator).
+
+    Returns
+    -------
+    LinearEstimator
+        The estimator.
+    """
     membrane = config.membrane
     force = (
         tuple(np.polymul(q[0], membrane.nominal_denominator).tolist()),
@@ -159,7 +228,18 @@ class KalmanDesign:
 
     @classmethod
     def from_config(cls, config: Config) -> KalmanDesign:
-        """The estimator of ``config`` (``[compensators] kalman_bandwidth_hz``)."""
+        """The estimator of ``config`` (``[compensators] kalman_bandwidth_hz``).
+
+        Parameters
+        ----------
+        config
+            The configuration.
+
+        Returns
+        -------
+        KalmanDesign
+            The model and the steady-state gain.
+        """
         membrane = StateSpace.from_tf(
             config.membrane.nominal_numerator, config.membrane.nominal_denominator
         )
@@ -192,7 +272,13 @@ class KalmanDesign:
         return self.A.shape[0] - 3
 
     def estimator_system(self) -> ct.StateSpace:
-        """The estimator as a system from ``[x, F]`` to ``d_hat``."""
+        """The estimator as a system from ``[x, F]`` to ``d_hat``.
+
+        Returns
+        -------
+        control.StateSpace
+            Inputs ``[x, F]``, output ``d_hat``.
+        """
         A = self.A - np.outer(self.gain, self.C)
         B = np.column_stack([self.B, self.gain])
         C = np.zeros((1, A.shape[0]))
@@ -200,7 +286,18 @@ class KalmanDesign:
         return ct.ss(A, B, C, np.zeros((1, 2)))
 
     def estimator(self, config: Config) -> LinearEstimator:
-        """The estimator as ``d_hat = E_x x - E_F F``."""
+        """The estimator as ``d_hat = E_x x - E_F F``.
+
+        Parameters
+        ----------
+        config
+            The configuration (the control period and the discretisation).
+
+        Returns
+        -------
+        LinearEstimator
+            The estimator.
+        """
         system = self.estimator_system()
         position = ct.ss2tf(system[0, 0])
         force = ct.ss2tf(-system[0, 1])
@@ -228,6 +325,18 @@ def motion_inverse(motion_loop: ct.TransferFunction, rolloff_hz: float) -> Ratio
 
     G_m is minimum phase (its zeros are those of the motion PID), so its inverse is stable; G_m
     has relative degree 1, so H is biproper.
+
+    Parameters
+    ----------
+    motion_loop
+        G_m(s).
+    rolloff_hz
+        The roll-off, Hz.
+
+    Returns
+    -------
+    Rational
+        H(s) as (numerator, denominator).
     """
     num = np.atleast_1d(np.squeeze(motion_loop.num[0][0])).astype(float)
     den = np.atleast_1d(np.squeeze(motion_loop.den[0][0])).astype(float)

@@ -86,12 +86,23 @@ class QFilter:
 
         With ``r = f/f_n``, ``|Q|^2 = 1/((1 - r^2)^2 + r^2/q^2) = 1/2`` gives
         ``r^2 = (c + sqrt(c^2 + 4))/2`` with ``c = 2 - 1/q^2``; f_c = f_n only at q = 1/sqrt(2).
+
+        Returns
+        -------
+        float
+            f_c, Hz.
         """
         c = 2.0 - 1.0 / self.quality_factor**2
         return self.natural_frequency_hz * math.sqrt(0.5 * (c + math.sqrt(c * c + 4.0)))
 
     def transfer_function(self) -> ct.TransferFunction:
-        """Q(s) as a python-control transfer function."""
+        """Q(s) as a python-control transfer function.
+
+        Returns
+        -------
+        control.TransferFunction
+            Q(s).
+        """
         return ct.tf(self.numerator, self.denominator)
 
 
@@ -119,7 +130,18 @@ class DisturbanceObserver:
 
     @classmethod
     def from_config(cls, config: Config) -> DisturbanceObserver:
-        """The DOB of ``config``."""
+        """The DOB of ``config``.
+
+        Parameters
+        ----------
+        config
+            The configuration (``[dob]``, the nominal membrane, the control period).
+
+        Returns
+        -------
+        DisturbanceObserver
+            The observer.
+        """
         return cls(
             QFilter(config.dob.natural_frequency_hz, config.dob.quality_factor),
             tuple(config.membrane.nominal_numerator),
@@ -129,45 +151,103 @@ class DisturbanceObserver:
         )
 
     def q_inverse_coefficients(self) -> tuple[list[float], list[float]]:
-        """Numerator and denominator of Q(s) P_fn^-1(s)."""
+        """Numerator and denominator of Q(s) P_fn^-1(s).
+
+        Returns
+        -------
+        numerator, denominator
+            Highest power first.
+        """
         num = np.polymul(self.q_filter.numerator, self.nominal_denominator)
         den = np.polymul(self.q_filter.denominator, self.nominal_numerator)
         return num.tolist(), den.tolist()
 
     def q_filter_discrete(self) -> StateSpace:
-        """Q at the control rate."""
+        """Q at the control rate.
+
+        Returns
+        -------
+        StateSpace
+            The discrete Q.
+        """
         return StateSpace.from_tf(self.q_filter.numerator, self.q_filter.denominator).discretize(
             self.ts, self.method
         )
 
     def q_inverse_discrete(self) -> StateSpace:
-        """Q P_fn^-1 at the control rate."""
+        """Q P_fn^-1 at the control rate.
+
+        Returns
+        -------
+        StateSpace
+            The discrete Q P_fn^-1.
+        """
         num, den = self.q_inverse_coefficients()
         return StateSpace.from_tf(num, den).discretize(self.ts, self.method)
 
     def filters(self) -> tuple[DigitalFilter, DigitalFilter]:
-        """The difference equations of Q and Q P_fn^-1."""
+        """The difference equations of Q and Q P_fn^-1.
+
+        Returns
+        -------
+        q_filter, q_inverse
+            The digital filters.
+        """
         return (
             DigitalFilter.from_state_space(self.q_filter_discrete()),
             DigitalFilter.from_state_space(self.q_inverse_discrete()),
         )
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector read by :func:`dob_step`."""
+        """The packed parameter vector read by :func:`dob_step`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`DobParams`.
+        """
         q_filter, q_inverse = self.filters()
         return np.concatenate([q_filter.packed(), q_inverse.packed()])
 
     def initial_state(self, position: float, force: float) -> NDArray[np.float64]:
-        """Both filters in equilibrium with constant position (mm) and force (N) inputs."""
+        """Both filters in equilibrium with constant position (mm) and force (N) inputs.
+
+        Parameters
+        ----------
+        position, force
+            The constant inputs, mm and N.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`DobState`.
+        """
         q_filter, q_inverse = self.filters()
         return np.concatenate([q_filter.steady_state(position), q_inverse.steady_state(force)])
 
     def steady_estimate(self, position: float, force: float) -> float:
-        """The estimate for constant inputs: ``x - F / P_fn(0)``."""
+        """The estimate for constant inputs: ``x - F / P_fn(0)``.
+
+        Parameters
+        ----------
+        position, force
+            The constant inputs, mm and N.
+
+        Returns
+        -------
+        float
+            The estimate, mm.
+        """
         return position - force * self.nominal_denominator[-1] / self.nominal_numerator[-1]
 
     def transfer_functions(self) -> tuple[ct.TransferFunction, ct.TransferFunction]:
-        """Q and Q P_fn^-1 as python-control transfer functions (the estimator's E_x, E_F)."""
+        """Q and Q P_fn^-1 as python-control transfer functions (the estimator's E_x, E_F).
+
+        Returns
+        -------
+        q_filter, q_inverse
+            Q(s) and Q(s) P_fn^-1(s).
+        """
         num, den = self.q_inverse_coefficients()
         return self.q_filter.transfer_function(), ct.tf(num, den)
 
@@ -177,7 +257,20 @@ class DisturbanceObserver:
         return self.params()
 
     def step(self, state: NDArray[np.float64], position: float, force: float) -> float:
-        """One sample: the estimate in mm; advances ``state`` in place."""
+        """One sample: the estimate in mm; advances ``state`` in place.
+
+        Parameters
+        ----------
+        state
+            From :meth:`initial_state`.
+        position, force
+            The encoder (mm) and force (N) readings.
+
+        Returns
+        -------
+        float
+            The estimate d_hat, mm.
+        """
         return float(dob_step(self.packed, state, position, force))
 
 

@@ -105,7 +105,20 @@ class AdaptiveCanceller:
 
     @classmethod
     def from_config(cls, config: Config, frozen_hz: float | None = None) -> AdaptiveCanceller:
-        """The canceller of ``config``."""
+        """The canceller of ``config``.
+
+        Parameters
+        ----------
+        config
+            The configuration (``[compensators]`` afc settings, the control period).
+        frozen_hz
+            Freeze the frequency estimate at this frequency (the analysis, the tests), or None.
+
+        Returns
+        -------
+        AdaptiveCanceller
+            The canceller.
+        """
         c = config.compensators
         return cls(
             gain=c.afc_gain_mm_per_n_s,
@@ -120,7 +133,13 @@ class AdaptiveCanceller:
         )
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector read by :func:`afc_step`."""
+        """The packed parameter vector read by :func:`afc_step`.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`LearningParams`.
+        """
         p = np.zeros(N_PARAMS)
         p[PARAMS.enabled] = 1.0
         p[PARAMS.ts] = self.ts
@@ -137,7 +156,18 @@ class AdaptiveCanceller:
         return p
 
     def initial_state(self, estimate: float) -> NDArray[np.float64]:
-        """Nothing learned yet, the mean at ``estimate`` (mm)."""
+        """Nothing learned yet, the mean at ``estimate`` (mm).
+
+        Parameters
+        ----------
+        estimate
+            The head-motion estimate now, mm.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`LearningState`.
+        """
         s = np.zeros(N_STATE)
         s[STATE.mean] = estimate
         return s
@@ -150,7 +180,18 @@ class AdaptiveCanceller:
         ``g Ts (1 - c z^-1)/(1 - 2 c z^-1 + z^-2)`` with ``c = cos(h w Ts)``.
 
         Sections, not one product: their poles all sit on the unit circle close to z = 1, and
-        the product's direct form is too ill-conditioned to evaluate."""
+        the product's direct form is too ill-conditioned to evaluate.
+
+        Parameters
+        ----------
+        frequency_hz
+            The frozen frequency, Hz.
+
+        Returns
+        -------
+        list of (b, a)
+            One section per harmonic, in powers of z^-1.
+        """
         sections = []
         for h in range(1, self.harmonics + 1):
             c = math.cos(h * 2.0 * math.pi * frequency_hz * self.ts)
@@ -160,7 +201,18 @@ class AdaptiveCanceller:
         return sections
 
     def transfer_function(self, frequency_hz: float) -> ct.TransferFunction:
-        """The continuous equivalent ``sum_h g s / (s^2 + (h w)^2)`` (for the loop analysis)."""
+        """The continuous equivalent ``sum_h g s / (s^2 + (h w)^2)`` (for the loop analysis).
+
+        Parameters
+        ----------
+        frequency_hz
+            The frozen frequency, Hz.
+
+        Returns
+        -------
+        control.TransferFunction
+            The canceller from the force error to its feed-forward, mm/N.
+        """
         s = ct.tf("s")
         omega = 2.0 * math.pi * frequency_hz
         total = 0 * s
@@ -179,7 +231,25 @@ def afc_step(
     s_at: int = 0,
 ) -> float:
     """One sample: the feed-forward in mm, from the head-motion estimate (mm) and the force
-    error ``F_ref - F`` (N). Returns 0 while the frequency is unknown."""
+    error ``F_ref - F`` (N). Returns 0 while the frequency is unknown.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the canceller's parameters (:class:`LearningParams`) and state
+        (:class:`LearningState`); ``s`` is advanced in place.
+    estimate
+        The head-motion estimate, mm.
+    force_error
+        ``F_ref - F``, N (NaN: do not learn from this sample).
+    p_at, s_at
+        Where the canceller lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The feed-forward, mm.
+    """
     if p[p_at + PARAMS.enabled] == 0.0:
         return 0.0
     ts = p[p_at + PARAMS.ts]

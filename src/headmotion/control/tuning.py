@@ -45,7 +45,18 @@ class PidGains:
 
 
 def error_dynamics(gain: float, pole: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``A`` and ``B`` of the error dynamics for ``E = [int e, e, e']``."""
+    """``A`` and ``B`` of the error dynamics for ``E = [int e, e, e']``.
+
+    Parameters
+    ----------
+    gain, pole
+        ``b`` (mm/(V s^2)) and ``a`` (rad/s) of the stage ``b/(s(s+a))``.
+
+    Returns
+    -------
+    A, B
+        The error dynamics' matrices.
+    """
     A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -pole]])
     B = np.array([[0.0], [0.0], [-gain]])
     return A, B
@@ -64,6 +75,16 @@ def lqr_pid_gains(
         Diagonal of Q for ``[int e, e, e']``.
     input_weight
         R.
+
+    Returns
+    -------
+    PidGains
+        The gains, the Riccati solution and the sliding weights ``P B``.
+
+    Raises
+    ------
+    UserError
+        When the LQR has no stabilising solution.
 
     Examples
     --------
@@ -85,7 +106,18 @@ def lqr_pid_gains(
 
 
 def motion_gains(config: Config) -> PidGains:
-    """The LQR-tuned motion PID of ``config``."""
+    """The LQR-tuned motion PID of ``config``.
+
+    Parameters
+    ----------
+    config
+        The configuration (the stage model, ``[motion_controller]`` LQR weights).
+
+    Returns
+    -------
+    PidGains
+        The gains.
+    """
     return lqr_pid_gains(
         config.stage.gain_mm_per_v_s2,
         config.stage.pole_rad_s,

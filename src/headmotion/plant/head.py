@@ -65,11 +65,33 @@ class HeadMotion:
     label: str = "head motion"
 
     def position(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
-        """d(t) in mm at the times ``t`` (s)."""
+        """d(t) in mm at the times ``t`` (s).
+
+        Parameters
+        ----------
+        t
+            Times, s.
+
+        Returns
+        -------
+        numpy.ndarray
+            The membrane positions, mm.
+        """
         raise NotImplementedError
 
     def program(self, control_period_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The kernel program: parameter vector and sample array."""
+        """The kernel program: parameter vector and sample array.
+
+        Parameters
+        ----------
+        control_period_s
+            The control period, s (recorded motion is resampled to it).
+
+        Returns
+        -------
+        params, samples
+            :class:`HeadParams` and the samples (a single zero for sines).
+        """
         raise NotImplementedError
 
     @property
@@ -109,6 +131,18 @@ class Multisine(HeadMotion):
         return f"multisine of {len(self.amplitudes_mm)} tones"
 
     def position(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """d(t) in mm at the times ``t``.
+
+        Parameters
+        ----------
+        t
+            Times, s.
+
+        Returns
+        -------
+        numpy.ndarray
+            The membrane positions, mm.
+        """
         t = np.asarray(t, dtype=float)
         d = np.full_like(t, self.offset_mm)
         for a, f, phase in zip(
@@ -118,6 +152,18 @@ class Multisine(HeadMotion):
         return d
 
     def program(self, control_period_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The kernel program: parameter vector and sample array.
+
+        Parameters
+        ----------
+        control_period_s
+            The control period, s (recorded motion is resampled to it).
+
+        Returns
+        -------
+        params, samples
+            :class:`HeadParams` and the samples (a single zero for sines).
+        """
         p = np.zeros(N_PARAMS)
         p[PARAMS.kind] = SINES
         p[PARAMS.length] = len(self.amplitudes_mm)
@@ -191,11 +237,35 @@ class RecordedMotion(HeadMotion):
         return float(self.times_s[-1] - self.times_s[0])
 
     def position(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """d(t) in mm at the times ``t``.
+
+        Parameters
+        ----------
+        t
+            Times, s.
+
+        Returns
+        -------
+        numpy.ndarray
+            The membrane positions, mm.
+        """
         return np.interp(
             np.asarray(t, dtype=float) + self.times_s[0], self.times_s, self.displacement_mm
         )
 
     def program(self, control_period_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The kernel program: parameter vector and sample array.
+
+        Parameters
+        ----------
+        control_period_s
+            The control period, s (recorded motion is resampled to it).
+
+        Returns
+        -------
+        params, samples
+            :class:`HeadParams` and the samples (a single zero for sines).
+        """
         n = math.floor(self.natural_duration_s / control_period_s + 1e-9) + 1
         samples = self.position(np.arange(n, dtype=np.float64) * control_period_s)
         p = np.zeros(N_PARAMS)
@@ -207,6 +277,16 @@ class RecordedMotion(HeadMotion):
 
 def read_head_motion_csv(path: str | Path) -> RecordedMotion:
     """Read a head-motion record with the header ``time_s,displacement_mm``.
+
+    Parameters
+    ----------
+    path
+        The CSV file.
+
+    Returns
+    -------
+    RecordedMotion
+        The record.
 
     Raises
     ------
@@ -222,7 +302,18 @@ def schroeder_multisine(
     frequencies_hz: tuple[float, ...], amplitudes_mm: tuple[float, ...]
 ) -> Multisine:
     """A multisine with Schroeder phases ``phi_k = -pi k (k - 1) / n``: a low crest factor,
-    so the tones add up to no more travel than needed."""
+    so the tones add up to no more travel than needed.
+
+    Parameters
+    ----------
+    frequencies_hz, amplitudes_mm
+        One entry per tone, Hz and mm.
+
+    Returns
+    -------
+    Multisine
+        The motion.
+    """
     n = len(frequencies_hz)
     phases = tuple(-math.pi * k * (k - 1) / n for k in range(1, n + 1))
     return Multisine(tuple(amplitudes_mm), tuple(frequencies_hz), phases)
@@ -258,7 +349,24 @@ class BandLimitedNoise(RecordedMotion):
     def generate(
         cls, bandwidth_hz: float, rms_mm: float, seed: int, duration_s: float = 600.0
     ) -> BandLimitedNoise:
-        """Draw the motion."""
+        """Draw the motion.
+
+        Parameters
+        ----------
+        bandwidth_hz
+            The low-pass corner, Hz.
+        rms_mm
+            The RMS displacement, mm.
+        seed
+            The random seed.
+        duration_s
+            The record's length, s.
+
+        Returns
+        -------
+        BandLimitedNoise
+            The motion.
+        """
         rng = np.random.default_rng(seed)
         n = round(duration_s * GENERATED_RATE_HZ) + 1
         times = np.arange(n) / GENERATED_RATE_HZ
@@ -321,7 +429,20 @@ class PhysiologicalMotion(RecordedMotion):
 
     @classmethod
     def generate(cls, name: str = "custom", **parameters: float) -> PhysiologicalMotion:
-        """Draw the motion; unknown parameter names are a :class:`UserError`."""
+        """Draw the motion; unknown parameter names are a :class:`UserError`.
+
+        Parameters
+        ----------
+        name
+            The motion's name, for its label.
+        **parameters
+            Values overriding :data:`PHYSIOLOGICAL_DEFAULTS`.
+
+        Returns
+        -------
+        PhysiologicalMotion
+            The motion.
+        """
         unknown = sorted(set(parameters) - set(PHYSIOLOGICAL_DEFAULTS))
         if unknown:
             raise UserError(
@@ -388,6 +509,16 @@ HEAD_MOTION_HELP = (
 
 def parse_head_motion(spec: str) -> HeadMotion:
     """Parse a head-motion spec (:data:`HEAD_MOTION_HELP`).
+
+    Parameters
+    ----------
+    spec
+        The spec, as ``--head-motion`` takes it.
+
+    Returns
+    -------
+    HeadMotion
+        The motion.
 
     Raises
     ------

@@ -82,6 +82,11 @@ procedure's POSITION_CONTROL or COMPENSATION."""
 def check_procedure_config(config: Config) -> None:
     """Reject a config whose procedure does not fit inside its safety limits.
 
+    Parameters
+    ----------
+    config
+        The configuration.
+
     Raises
     ------
     UserError

@@ -222,7 +222,13 @@ class Procedure:
     hold_force: bool = False
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector."""
+        """The packed parameter vector.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`ProcedureParams`.
+        """
         c = self.config
         pr, cutter, ts = c.procedure, c.cutter, c.simulation.control_period_s
 
@@ -274,7 +280,18 @@ class Procedure:
         return p
 
     def initial_state(self, position: float) -> NDArray[np.float64]:
-        """IDLE, holding ``position``, the cutter just inside the tube (holding it)."""
+        """IDLE, holding ``position``, the cutter just inside the tube (holding it).
+
+        Parameters
+        ----------
+        position
+            The encoder reading at rest, mm.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`ProcedureState`.
+        """
         s = np.zeros(N_STATE)
         s[STATE.step] = IDLE
         s[STATE.control] = POSITION_CONTROL
@@ -287,7 +304,17 @@ class Procedure:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def go(s: NDArray[np.float64], step: int, s_at: int = 0) -> None:
-    """Enter ``step``: its clocks and sub-phase start from zero."""
+    """Enter ``step``: its clocks and sub-phase start from zero.
+
+    Parameters
+    ----------
+    s
+        A vector holding the procedure's state (:class:`ProcedureState`), written.
+    step
+        The state entered.
+    s_at
+        Where the procedure lies in it.
+    """
     s[s_at + STATE.step] = step
     s[s_at + STATE.samples] = 0.0
     s[s_at + STATE.phase] = 0.0
@@ -297,7 +324,17 @@ def go(s: NDArray[np.float64], step: int, s_at: int = 0) -> None:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def fail(s: NDArray[np.float64], reason: int, s_at: int = 0) -> None:
-    """End the procedure: the supervisor takes over."""
+    """End the procedure: the supervisor takes over.
+
+    Parameters
+    ----------
+    s
+        A vector holding the procedure's state (:class:`ProcedureState`), written.
+    reason
+        Why (:data:`REASONS`).
+    s_at
+        Where the procedure lies in it.
+    """
     go(s, FAILED, s_at)
     s[s_at + STATE.reason] = reason
     s[s_at + STATE.success] = 0.0
@@ -305,14 +342,35 @@ def fail(s: NDArray[np.float64], reason: int, s_at: int = 0) -> None:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def next_phase(s: NDArray[np.float64], s_at: int = 0) -> None:
-    """Advance the sub-phase of the present state."""
+    """Advance the sub-phase of the present state.
+
+    Parameters
+    ----------
+    s
+        A vector holding the procedure's state (:class:`ProcedureState`), written.
+    s_at
+        Where the procedure lies in it.
+    """
     s[s_at + STATE.phase] += 1.0
     s[s_at + STATE.phase_samples] = 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def ramp(value: float, target: float, step: float) -> float:
-    """``value`` moved toward ``target`` by at most ``step``."""
+    """``value`` moved toward ``target`` by at most ``step``.
+
+    Parameters
+    ----------
+    value, target
+        Where the value is and where it goes.
+    step
+        The largest move, >= 0.
+
+    Returns
+    -------
+    float
+        The moved value.
+    """
     if value < target:
         return min(value + step, target)
     return max(value - step, target)
@@ -327,7 +385,25 @@ def dwell_complete(
     p_at: int = 0,
     s_at: int = 0,
 ) -> bool:
-    """Count samples with the force error inside the band; True once ``needed`` in a row."""
+    """Count samples with the force error inside the band; True once ``needed`` in a row.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the procedure's parameters (:class:`ProcedureParams`) and state
+        (:class:`ProcedureState`).
+    force
+        The tared force, N.
+    needed
+        Samples in a row the dwell needs.
+    p_at, s_at
+        Where the procedure lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    bool
+        Whether the dwell is complete.
+    """
     if abs(force - s[s_at + STATE.setpoint]) <= p[p_at + PARAMS.band]:
         s[s_at + STATE.dwell] += 1.0
     else:
@@ -339,19 +415,57 @@ def dwell_complete(
 def cutter_at(
     p: NDArray[np.float64], s: NDArray[np.float64], cutter: float, p_at: int = 0, s_at: int = 0
 ) -> bool:
-    """Whether the cutter has reached its target."""
+    """Whether the cutter has reached its target.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the procedure's parameters (:class:`ProcedureParams`) and state
+        (:class:`ProcedureState`).
+    cutter
+        The CR mechanism's reported position, mm.
+    p_at, s_at
+        Where the procedure lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    bool
+        Within ``cutter_tolerance`` of the target.
+    """
     return abs(cutter - s[s_at + STATE.cutter_target]) <= p[p_at + PARAMS.cutter_tolerance]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def in_contact_step(step: int) -> bool:
-    """States with the tube on the membrane and compensation engaged, (b) to (e)."""
+    """States with the tube on the membrane and compensation engaged, (b) to (e).
+
+    Parameters
+    ----------
+    step
+        A procedure state.
+
+    Returns
+    -------
+    bool
+        Whether the tube is on the membrane in it.
+    """
     return SETTLE <= step <= RELEASE or step == PAUSED
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def engaged_step(step: int) -> bool:
-    """States of (c)-(d), where the success criteria apply."""
+    """States of (c)-(d), where the success criteria apply.
+
+    Parameters
+    ----------
+    step
+        A procedure state.
+
+    Returns
+    -------
+    bool
+        Whether it belongs to steps (c)-(d).
+    """
     return MYRINGOTOMY <= step <= INSERTION or step == PAUSED
 
 
@@ -540,7 +654,18 @@ def procedure_step(
 def myringotomy(
     p: NDArray[np.float64], s: NDArray[np.float64], cutter: float, p_at: int = 0, s_at: int = 0
 ) -> None:
-    """Cutter out (phase 0), hold for the incision (1), back just inside the tube (2)."""
+    """Cutter out (phase 0), hold for the incision (1), back just inside the tube (2).
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the procedure's parameters (:class:`ProcedureParams`) and state
+        (:class:`ProcedureState`).
+    cutter
+        The CR mechanism's reported position, mm.
+    p_at, s_at
+        Where the procedure lies inside larger parameter and state vectors.
+    """
     phase = int(s[s_at + STATE.phase])
     if phase == 0:
         s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_out]
@@ -562,7 +687,18 @@ def myringotomy(
 def pause(
     p: NDArray[np.float64], s: NDArray[np.float64], step: int, p_at: int = 0, s_at: int = 0
 ) -> None:
-    """Interrupt a step of (c)-(d) by the pause rule, or abort past ``max_pauses``."""
+    """Interrupt a step of (c)-(d) by the pause rule, or abort past ``max_pauses``.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the procedure's parameters (:class:`ProcedureParams`) and state
+        (:class:`ProcedureState`).
+    step
+        The step interrupted.
+    p_at, s_at
+        Where the procedure lies inside larger parameter and state vectors.
+    """
     s[s_at + STATE.pauses] += 1.0
     if s[s_at + STATE.pauses] > p[p_at + PARAMS.max_pauses]:
         fail(s, REASON_TOO_MANY_PAUSES, s_at)

@@ -126,7 +126,18 @@ TRIPS = (
 
 
 def alarm_names(bits: int) -> list[str]:
-    """The names of the alarms set in ``bits``."""
+    """The names of the alarms set in ``bits``.
+
+    Parameters
+    ----------
+    bits
+        Alarm bits (:data:`ALARM`).
+
+    Returns
+    -------
+    list of str
+        Their names, in bit order.
+    """
     return [name for index, name in enumerate(ALARM_NAMES) if int(bits) >> index & 1]
 
 
@@ -215,11 +226,28 @@ class Supervisor:
 
     @classmethod
     def from_config(cls, config: Config) -> Supervisor:
-        """The supervisor of ``config``."""
+        """The supervisor of ``config``.
+
+        Parameters
+        ----------
+        config
+            The configuration.
+
+        Returns
+        -------
+        Supervisor
+            The supervisor.
+        """
         return cls(config)
 
     def params(self) -> NDArray[np.float64]:
-        """The packed parameter vector."""
+        """The packed parameter vector.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`SupervisorParams`.
+        """
         c = self.config
         s, ts = c.supervisor, c.simulation.control_period_s
         p = np.zeros(N_PARAMS)
@@ -259,7 +287,13 @@ class Supervisor:
         return p
 
     def initial_state(self) -> NDArray[np.float64]:
-        """Armed, with no history: the first readings are taken as they come."""
+        """Armed, with no history: the first readings are taken as they come.
+
+        Returns
+        -------
+        numpy.ndarray
+            :class:`SupervisorState`.
+        """
         state = np.zeros(N_STATE)
         state[STATE.mode] = ARMED
         state[STATE.noise] = self.config.supervisor.nominal_noise_n
@@ -275,6 +309,21 @@ def innovation_threshold(
 
     The prediction ``F1 + steps (F1 - F0)`` from two noisy readings has the noise variance
     ``(1 + (1 + steps)^2 + steps^2) sigma^2`` on top of the new reading's own.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the supervisor's parameters (:class:`SupervisorParams`) and state
+        (:class:`SupervisorState`).
+    steps
+        How many steps ahead the prediction reaches.
+    p_at, s_at
+        Where the supervisor lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The threshold, N.
     """
     factor = math.sqrt(1.0 + (1.0 + steps) ** 2 + steps * steps)
     return max(
@@ -292,7 +341,25 @@ def screen_force(
     p_at: int = 0,
     s_at: int = 0,
 ) -> int:
-    """Screen one force reading; updates the history. Returns the alarm bits raised."""
+    """Screen one force reading; updates the history. Returns the alarm bits raised.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the supervisor's parameters (:class:`SupervisorParams`) and state
+        (:class:`SupervisorState`); the history is updated.
+    reading
+        The force reading, N (any value).
+    valid
+        Whether it arrived.
+    p_at, s_at
+        Where the supervisor lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    int
+        The alarm bits raised (:data:`ALARM`).
+    """
     alarms = 0
     accepted = False
     if not valid:
@@ -373,6 +440,25 @@ def screen_position(
 
     The jump threshold is per control period: after a late sample the stage may have moved
     for several (``period`` s since the previous sample).
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the supervisor's parameters (:class:`SupervisorParams`) and state
+        (:class:`SupervisorState`); the history is updated.
+    reading
+        The encoder reading, mm (any value).
+    valid
+        Whether it arrived.
+    period
+        Time since the previous sample, s.
+    p_at, s_at
+        Where the supervisor lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    int
+        The alarm bits raised (:data:`ALARM`).
     """
     alarms = 0
     accepted = False
@@ -409,7 +495,23 @@ def screen_position(
 def screen_timing(
     p: NDArray[np.float64], s: NDArray[np.float64], period: float, p_at: int = 0, s_at: int = 0
 ) -> int:
-    """Check the time since the previous sample. Returns the alarm bits raised."""
+    """Check the time since the previous sample. Returns the alarm bits raised.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the supervisor's parameters (:class:`SupervisorParams`) and state
+        (:class:`SupervisorState`); the overrun window is updated.
+    period
+        Time since the previous sample, s (NaN counts as late).
+    p_at, s_at
+        Where the supervisor lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    int
+        The alarm bits raised (:data:`ALARM`).
+    """
     alarms = 0
     if s[s_at + STATE.window_left] > 0.0:
         s[s_at + STATE.window_left] -= 1.0
@@ -437,7 +539,25 @@ def watch_loop(
     p_at: int = 0,
     s_at: int = 0,
 ) -> int:
-    """Force trip, contact lost and the loop not following the head. Returns the alarm bits."""
+    """Force trip, contact lost and the loop not following the head. Returns the alarm bits.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the supervisor's parameters (:class:`SupervisorParams`) and state
+        (:class:`SupervisorState`); the counters are updated.
+    setpoint
+        The force reference, N.
+    compensating
+        Whether the procedure compensates (contact and the follow band are watched only then).
+    p_at, s_at
+        Where the supervisor lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    int
+        The alarm bits raised (:data:`ALARM`).
+    """
     alarms = 0
     force = s[s_at + STATE.force]
     # trip on the force where it is heading: a startle toward the device raises the force
@@ -465,7 +585,23 @@ def watch_loop(
 def guard_command(
     p: NDArray[np.float64], s: NDArray[np.float64], command: float, p_at: int = 0, s_at: int = 0
 ) -> int:
-    """Saturation and stall, for the command about to be sent. Returns the alarm bits raised."""
+    """Saturation and stall, for the command about to be sent. Returns the alarm bits raised.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the supervisor's parameters (:class:`SupervisorParams`) and state
+        (:class:`SupervisorState`); the counters and the last command are updated.
+    command
+        The command, V.
+    p_at, s_at
+        Where the supervisor lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    int
+        The alarm bits raised (:data:`ALARM`).
+    """
     alarms = 0
     magnitude = abs(command)
     s[s_at + STATE.saturated] = (
@@ -495,7 +631,20 @@ def guard_command(
 def safe_state_for(latched: int, in_contact: bool) -> int:
     """The one rule: without the encoder nothing can be controlled, DISABLE; else RETRACT if
     the true force is unknown or the tube is on the membrane; else DISABLE if the drive has
-    failed; else HOLD."""
+    failed; else HOLD.
+
+    Parameters
+    ----------
+    latched
+        The alarm bits raised since arming.
+    in_contact
+        Whether the tube is on the membrane.
+
+    Returns
+    -------
+    int
+        HOLD, RETRACT or DISABLE.
+    """
     if latched & ALARM.position_lost:
         return DISABLE
     if latched & FORCE_UNKNOWN or in_contact:
@@ -507,13 +656,38 @@ def safe_state_for(latched: int, in_contact: bool) -> int:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def force_known(s: NDArray[np.float64], s_at: int = 0) -> bool:
-    """Whether the supervisor still trusts the force reading."""
+    """Whether the supervisor still trusts the force reading.
+
+    Parameters
+    ----------
+    s
+        The supervisor's state (:class:`SupervisorState`).
+    s_at
+        Where the supervisor lies inside a larger state vector.
+
+    Returns
+    -------
+    bool
+        No alarm that leaves the force unknown has been raised since arming.
+    """
     return not int(s[s_at + STATE.latched]) & FORCE_UNKNOWN
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def enter_safe_state(s: NDArray[np.float64], mode: int, cause: int, s_at: int = 0) -> None:
-    """Move to ``mode`` if it is more severe than the present one; starts a fresh retract."""
+    """Move to ``mode`` if it is more severe than the present one; starts a fresh retract.
+
+    Parameters
+    ----------
+    s
+        The supervisor's state (:class:`SupervisorState`), written.
+    mode
+        The safe state.
+    cause
+        The alarm bits that call for it.
+    s_at
+        Where the supervisor lies inside a larger state vector.
+    """
     if mode <= s[s_at + STATE.mode]:
         return
     s[s_at + STATE.mode] = mode
@@ -539,6 +713,23 @@ def retract_reference(
     estimate, so it backs away from the membrane even as the head comes toward the device.
     Its target is ``retract_distance`` behind the start, pushed further back while contact
     remains, never beyond the travel.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the supervisor's parameters (:class:`SupervisorParams`) and state
+        (:class:`SupervisorState`); the retract's state is advanced.
+    estimate
+        The DOB's head estimate d_hat, mm.
+    follow
+        Whether the reference follows the estimate.
+    p_at, s_at
+        Where the supervisor lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    float
+        The position reference, mm.
     """
     if s[s_at + STATE.retract_started] == 0.0:
         s[s_at + STATE.retract_started] = 1.0
@@ -573,6 +764,21 @@ def retract_timed_out(
     While the force is known and the tube is still on the membrane, RETRACT goes on trying
     (a stalled drive may recover): an unpowered USM holds, so disabling it against a head
     that moves would be worse.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the supervisor's parameters (:class:`SupervisorParams`) and state
+        (:class:`SupervisorState`).
+    in_contact
+        Whether the tube is on the membrane.
+    p_at, s_at
+        Where the supervisor lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    bool
+        Whether to fall to DISABLE.
     """
     if force_known(s, s_at) and in_contact:
         return False
@@ -585,6 +791,17 @@ def apply_self_test(s: NDArray[np.float64], force_zero: float, noise: float, s_a
     """Take the self-test's force zero (tare) and noise (the innovation threshold's scale).
 
     The accepted history is shifted by the new tare, so the innovation stays continuous.
+
+    Parameters
+    ----------
+    s
+        The supervisor's state (:class:`SupervisorState`), written.
+    force_zero
+        The self-test's force zero, N.
+    noise
+        The self-test's force noise, N.
+    s_at
+        Where the supervisor lies inside a larger state vector.
     """
     shift = force_zero - s[s_at + STATE.tare]
     s[s_at + STATE.tare] = force_zero
@@ -595,7 +812,22 @@ def apply_self_test(s: NDArray[np.float64], force_zero: float, noise: float, s_a
 
 @njit(cache=True, inline="always", error_model="numpy")
 def rearm(s: NDArray[np.float64], blocking: int, s_at: int = 0) -> bool:
-    """Return to ARMED on an explicit request, unless a trip condition is present now."""
+    """Return to ARMED on an explicit request, unless a trip condition is present now.
+
+    Parameters
+    ----------
+    s
+        The supervisor's state (:class:`SupervisorState`), written.
+    blocking
+        The alarm bits raised this sample.
+    s_at
+        Where the supervisor lies inside a larger state vector.
+
+    Returns
+    -------
+    bool
+        Whether the supervisor is ARMED again.
+    """
     if s[s_at + STATE.mode] == ARMED or blocking & TRIPS:
         return False
     s[s_at + STATE.mode] = ARMED

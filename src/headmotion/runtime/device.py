@@ -68,11 +68,23 @@ class PacketCounts:
         )
 
     def as_dict(self) -> dict[str, int]:
-        """The counts, with ``rejected``."""
+        """The counts, with ``rejected``.
+
+        Returns
+        -------
+        dict
+            Every count by name.
+        """
         return {**asdict(self), "rejected": self.rejected}
 
     def count_status(self, status: int) -> None:
-        """Count a packet the decoder refused."""
+        """Count a packet the decoder refused.
+
+        Parameters
+        ----------
+        status
+            The decoder's status (:data:`headmotion.runtime.protocol.STATUS_NAMES`).
+        """
         if status == wire.BAD_CHECKSUM:
             self.bad_checksum += 1
         elif status == wire.BAD_KEY:
@@ -96,11 +108,34 @@ class Device(ABC):
     @abstractmethod
     def read(self, deadline_ns: int) -> bool:
         """Wait for the sample answering the last command until ``deadline_ns``; True when it
-        is in ``sample``."""
+        is in ``sample``.
+
+        Parameters
+        ----------
+        deadline_ns
+            The ``time.monotonic_ns`` time to wait until at most.
+
+        Returns
+        -------
+        bool
+            True when the sample is in ``sample``.
+        """
 
     @abstractmethod
     def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
-        """Send command ``seq``; the device answers it with sample ``seq``."""
+        """Send command ``seq``; the device answers it with sample ``seq``.
+
+        Parameters
+        ----------
+        seq
+            The command's sequence number.
+        stage_v
+            The stage command, V.
+        cutter_target_mm
+            The CR mechanism's target, mm.
+        enable
+            Whether the stage drive is enabled.
+        """
 
     def close(self) -> None:  # noqa: B027 - most devices have nothing to release
         """Release the device."""
@@ -115,6 +150,16 @@ class Device(ABC):
 
 def parse_device_url(url: str) -> tuple[str, int]:
     """``udp://HOST:PORT`` as (host, port).
+
+    Parameters
+    ----------
+    url
+        The device's address.
+
+    Returns
+    -------
+    host, port
+        Where to send.
 
     Raises
     ------
@@ -243,6 +288,19 @@ class UdpDevice(Device):
         return time.monotonic_ns() - self._start_ns
 
     def read(self, deadline_ns: int) -> bool:
+        """Wait for the sample answering the last command; late and repeated answers are
+        counted, not used.
+
+        Parameters
+        ----------
+        deadline_ns
+            The ``time.monotonic_ns`` time to wait until at most.
+
+        Returns
+        -------
+        bool
+            True when the sample is in ``sample``.
+        """
         # a bounded number of datagrams per sample: a flood cannot hold the loop here
         for _ in range(MAX_DATAGRAMS_PER_READ):
             n = self._receive(deadline_ns)
@@ -274,6 +332,19 @@ class UdpDevice(Device):
         return False
 
     def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
+        """Send command ``seq``; an unanswered previous command counts as lost, for now.
+
+        Parameters
+        ----------
+        seq
+            The command's sequence number.
+        stage_v
+            The stage command, V.
+        cutter_target_mm
+            The CR mechanism's target, mm.
+        enable
+            Whether the stage drive is enabled.
+        """
         if self._expected >= 0:  # the previous command was never answered: lost, for now
             self._unanswered[self._expected % len(self._unanswered)] = self._expected
             self.counts.lost += 1

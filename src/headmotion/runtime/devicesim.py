@@ -399,6 +399,16 @@ class DeviceSim:
         Each valid command advances the rig one period (more if it came late: the drive held
         the previous command meanwhile, and the sample says so) and is answered with the next
         sample. Without commands the watchdog trips, and the rig runs on its own clock.
+
+        Parameters
+        ----------
+        duration_s
+            How long to serve, s; None for until ``stop`` is set.
+
+        Returns
+        -------
+        dict
+            The ``summary`` event.
         """
         # a full collection takes tens of ms with the libraries loaded: none while serving
         gc.collect()
@@ -435,7 +445,18 @@ class DeviceSim:
         return self.summary(self.k)
 
     def summary(self, periods: int) -> dict[str, Any]:
-        """What the device saw, as the ``summary`` event."""
+        """What the device saw, as the ``summary`` event.
+
+        Parameters
+        ----------
+        periods
+            Control periods the rig ran.
+
+        Returns
+        -------
+        dict
+            The event, also reported.
+        """
         event = {
             "event": "summary",
             "periods": periods,
@@ -485,6 +506,18 @@ class SimDevice(Device):
         self.k = 0
 
     def read(self, deadline_ns: int) -> bool:
+        """Advance the plant one period with the last command and sense the next sample.
+
+        Parameters
+        ----------
+        deadline_ns
+            The ``time.monotonic_ns`` time to wait until at most.
+
+        Returns
+        -------
+        bool
+            True when the sample is in ``sample``.
+        """
         rig = self.rig
         plant_period(
             rig.params,
@@ -515,6 +548,19 @@ class SimDevice(Device):
         return True
 
     def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
+        """Take the command; the next read applies it.
+
+        Parameters
+        ----------
+        seq
+            The command's sequence number.
+        stage_v
+            The stage command, V.
+        cutter_target_mm
+            The CR mechanism's target, mm.
+        enable
+            Whether the stage drive is enabled.
+        """
         self.command = stage_v if enable else 0.0
         self.cutter_target = cutter_target_mm
         self.seq = seq
@@ -556,6 +602,18 @@ class ReplayDevice(Device):
         self.k = 0
 
     def read(self, deadline_ns: int) -> bool:
+        """The next recorded sample (the lead repeats the first); False once the record has ended.
+
+        Parameters
+        ----------
+        deadline_ns
+            The ``time.monotonic_ns`` time to wait until at most.
+
+        Returns
+        -------
+        bool
+            True when the sample is in ``sample``.
+        """
         row = self.k - self.lead
         if row >= len(self.rows):
             return False  # the record has ended: the device is silent
@@ -576,6 +634,19 @@ class ReplayDevice(Device):
         return True
 
     def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
+        """Keep the command as the answer to the sample last read.
+
+        Parameters
+        ----------
+        seq
+            The command's sequence number.
+        stage_v
+            The stage command, V.
+        cutter_target_mm
+            The CR mechanism's target, mm.
+        enable
+            Whether the stage drive is enabled.
+        """
         row = self.k - 1 - self.lead  # the sample this command answers
         if 0 <= row < len(self.commands):
             self.commands[row] = stage_v if enable else 0.0

@@ -89,6 +89,23 @@ class DiskBudget:
         self.left = budget
 
     def write(self, data: bytes) -> int:
+        """Write ``data`` while the budget lasts, else fail as a full disk does.
+
+        Parameters
+        ----------
+        data
+            The bytes.
+
+        Returns
+        -------
+        int
+            Bytes written.
+
+        Raises
+        ------
+        OSError
+            ``ENOSPC`` once the budget is spent.
+        """
         if len(data) > self.left:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         self.left -= len(data)
@@ -99,12 +116,29 @@ class DiskBudget:
 
 
 def config_hash(config: Config) -> str:
-    """The SHA-256 of the config's TOML."""
+    """The SHA-256 of the config's TOML.
+
+    Parameters
+    ----------
+    config
+        The configuration.
+
+    Returns
+    -------
+    str
+        The hex digest.
+    """
     return hashlib.sha256(to_toml(config).encode("utf-8")).hexdigest()
 
 
 def software_versions() -> dict[str, str]:
-    """Versions of headmotion and the libraries that shape its numbers."""
+    """Versions of headmotion and the libraries that shape its numbers.
+
+    Returns
+    -------
+    dict
+        Package name to version.
+    """
     names = ("headmotion", "numpy", "numba", "scipy", "control", "mcap")
     found = {}
     for name in names:
@@ -206,14 +240,30 @@ class RunLog:
     # -- the loop's side: never blocks ------------------------------------------------------
 
     def record(self, row: NDArray[np.float64]) -> None:
-        """Copy one sample into the ring (the loop's call: no allocation, no wait)."""
+        """Copy one sample into the ring (the loop's call: no allocation, no wait).
+
+        Parameters
+        ----------
+        row
+            One row of :data:`ROW`.
+        """
         self.ring[self.head % len(self.ring)] = row
         self.head += 1
 
     def event(
         self, t_s: float, kind: str, state: str = "", alarm: str = "", detail: str = ""
     ) -> None:
-        """Queue an event for its own commit; counted and dropped if the queue is full."""
+        """Queue an event for its own commit; counted and dropped if the queue is full.
+
+        Parameters
+        ----------
+        t_s
+            The device's time, s.
+        kind
+            ``state``, ``alarm``, ``device``, ...
+        state, alarm, detail
+            What happened.
+        """
         try:
             self._events.put_nowait((t_s, time.time(), kind, state, alarm, detail))
         except queue.Full:
@@ -354,6 +404,16 @@ class Recovered:
 def read_samples(path: str | Path) -> Recovered:
     """Every sample of a ``timeseries.mcap``, up to its last complete record if it is torn.
 
+    Parameters
+    ----------
+    path
+        The ``timeseries.mcap`` file.
+
+    Returns
+    -------
+    Recovered
+        The rows and whether the file was complete.
+
     Raises
     ------
     UserError
@@ -386,7 +446,15 @@ def read_samples(path: str | Path) -> Recovered:
 
 
 def write_samples_mcap(path: str | Path, rows: NDArray[np.float64]) -> None:
-    """A complete MCAP file of ``rows`` (the output of ``log recover``)."""
+    """A complete MCAP file of ``rows`` (the output of ``log recover``).
+
+    Parameters
+    ----------
+    path
+        Where to write it.
+    rows
+        Rows of :data:`ROW`.
+    """
     from mcap.writer import Writer
 
     from headmotion.io import atomic_path
@@ -415,7 +483,18 @@ def write_samples_mcap(path: str | Path, rows: NDArray[np.float64]) -> None:
 def read_events(
     directory: str | Path,
 ) -> tuple[dict[str, str], list[tuple[Any, ...]], list[tuple[Any, ...]]]:
-    """The ``run`` entries, the events and the flushes of a log directory."""
+    """The ``run`` entries, the events and the flushes of a log directory.
+
+    Parameters
+    ----------
+    directory
+        The log directory.
+
+    Returns
+    -------
+    run, events, flushes
+        The ``run`` entries as a dict, and the event and flush rows.
+    """
     path = Path(directory) / EVENTS
     if not path.exists():
         raise UserError(f"{directory}: no {EVENTS} here (is it a headmotion run's --log folder?)")
@@ -432,7 +511,18 @@ def read_events(
 
 
 def reserved_events(directory: str | Path) -> Iterator[dict[str, Any]]:
-    """The safety events written into the reserved space on a full disk."""
+    """The safety events written into the reserved space on a full disk.
+
+    Parameters
+    ----------
+    directory
+        The log directory.
+
+    Yields
+    ------
+    dict
+        Each event.
+    """
     path = Path(directory) / RESERVE
     if not path.exists():
         return

@@ -58,7 +58,18 @@ class Realtime:
 
 
 def request_realtime(priority: int = 50) -> Realtime:
-    """Ask for SCHED_FIFO at ``priority`` and for all memory locked; never fails."""
+    """Ask for SCHED_FIFO at ``priority`` and for all memory locked; never fails.
+
+    Parameters
+    ----------
+    priority
+        The SCHED_FIFO priority.
+
+    Returns
+    -------
+    Realtime
+        What was granted.
+    """
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         scheduler = f"SCHED_FIFO priority {priority}"
@@ -88,7 +99,18 @@ def release_realtime() -> None:
 
 
 def percentiles_us(values_ns: NDArray[np.float64]) -> dict[str, float]:
-    """p50, p99 and max of ``values_ns``, in µs (NaN when empty)."""
+    """p50, p99 and max of ``values_ns``, in µs (NaN when empty).
+
+    Parameters
+    ----------
+    values_ns
+        Durations, ns.
+
+    Returns
+    -------
+    dict
+        ``p50``, ``p99`` and ``max``, µs.
+    """
     if values_ns.size == 0:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
     p50, p99 = np.percentile(values_ns, [50.0, 99.0])
@@ -115,7 +137,13 @@ class RunResult:
     commands: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     def summary(self) -> dict[str, Any]:
-        """The object ``headmotion run --json`` prints."""
+        """The object ``headmotion run --json`` prints.
+
+        Returns
+        -------
+        dict
+            Samples, timing, packets, the outcome and the events.
+        """
         return {
             "samples": self.samples,
             "overruns": self.overruns,
@@ -160,21 +188,46 @@ class RequestSource:
         self.pending = sup.REQUEST_NONE
 
     def submit(self, request: int) -> bool:
-        """Queue ``request`` if it is a safety request; returns whether it was taken."""
+        """Queue ``request`` if it is a safety request; returns whether it was taken.
+
+        Parameters
+        ----------
+        request
+            ``REQUEST_HOLD``, ``REQUEST_RETRACT`` or ``REQUEST_REARM``.
+
+        Returns
+        -------
+        bool
+            Whether it was queued.
+        """
         if request not in self.ALLOWED:
             return False
         self.pending = request
         return True
 
     def take(self) -> int:
-        """The pending request, once."""
+        """The pending request, once.
+
+        Returns
+        -------
+        int
+            The request, or ``REQUEST_NONE``.
+        """
         request, self.pending = self.pending, sup.REQUEST_NONE
         return request
 
 
 def warm_up(config: Config, mode: Mode) -> None:
     """Compile (or load) the controller and the wire codec before the device is opened, so
-    that the first sample is answered in time."""
+    that the first sample is answered in time.
+
+    Parameters
+    ----------
+    config
+        The configuration.
+    mode
+        The compensation mode the run will use.
+    """
     arrays = ControllerArrays.build(config, mode, 0.0, auto_start=False)
     arrays.sample(0.0, 0.0)
     outcome.finished(arrays.state)
@@ -221,6 +274,16 @@ def run_loop(
         Ask for SCHED_FIFO and mlockall.
     keep_commands
         Keep every command sent (for checks against the simulator).
+
+    Returns
+    -------
+    RunResult
+        What the run did; the outcome is :func:`headmotion.procedure.outcome.device_verdict`'s.
+
+    Raises
+    ------
+    DeviceError
+        When the device does not answer the pairing or the synchronising exchanges.
     """
     rt = request_realtime() if realtime else Realtime("not requested", "not requested")
     ts = config.simulation.control_period_s
@@ -433,7 +496,23 @@ def fill_row(
     compute_ns: float,
     fresh: bool,
 ) -> None:
-    """One log row from the sample, the controller's state and the timing, in place."""
+    """One log row from the sample, the controller's state and the timing, in place.
+
+    Parameters
+    ----------
+    row
+        The row (:data:`~headmotion.runtime.logs.ROW`), written.
+    sample
+        The device's sample (:data:`~headmotion.runtime.protocol.FIELD`).
+    command
+        The command computed from it, V.
+    arrays
+        The controller's vectors.
+    lateness_ns, compute_ns
+        How late the loop woke, and how long the controller took, ns.
+    fresh
+        Whether the sample arrived this period.
+    """
     ss, ps, cs = arrays.supervisor_s, arrays.procedure_s, arrays.state
     row[ROW.t_s] = sample[FIELD.time_ns] * 1e-9
     row[ROW.seq] = sample[FIELD.seq]

@@ -120,7 +120,20 @@ CRC_TABLE = _crc_table()
 
 @njit(cache=True)
 def crc32(buf: NDArray[np.uint8], n: int) -> int:
-    """CRC-32 (IEEE, reflected, as ``zlib.crc32``) of the first ``n`` bytes."""
+    """CRC-32 (IEEE, reflected, as ``zlib.crc32``) of the first ``n`` bytes.
+
+    Parameters
+    ----------
+    buf
+        The bytes.
+    n
+        How many to check.
+
+    Returns
+    -------
+    int
+        The CRC.
+    """
     c = np.uint32(0xFFFFFFFF)
     for i in range(n):
         c = CRC_TABLE[(c ^ buf[i]) & np.uint32(0xFF)] ^ (c >> np.uint32(8))
@@ -201,6 +214,11 @@ def packet_buffer() -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
 
     The float fields sit at byte offsets 16, 24 and 32, multiples of 8, so the codec reads and
     writes them through the view: no conversion, no allocation.
+
+    Returns
+    -------
+    bytes, words
+        The same buffer, as ``uint8`` and as ``float64``.
     """
     words = np.zeros((MAX_PACKET + 7) // 8, dtype=np.float64)
     return words.view(np.uint8), words
@@ -270,6 +288,22 @@ def decode(
     Returns ``OK`` or the reason the packet is rejected; never raises, whatever the bytes.
     With ``keyed`` the packet must carry a 32-byte tag, which the caller then verifies
     (:func:`verify_tag`).
+
+    Parameters
+    ----------
+    buf, words
+        The packet buffer, as bytes and as float64 words (:func:`packet_buffer`).
+    n
+        The packet's length, bytes.
+    keyed
+        Whether the packet must carry a key tag.
+    out
+        Receives the fields (:data:`FIELD`), only when the packet is accepted.
+
+    Returns
+    -------
+    int
+        ``OK`` or the status that rejects the packet (:data:`STATUS_NAMES`).
     """
     if n < HEADER_SIZE + CRC_SIZE:
         return TRUNCATED
@@ -312,7 +346,22 @@ def decode(
 
 
 def add_tag(buf: NDArray[np.uint8], n: int, key: bytes) -> int:
-    """Append the HMAC-SHA256 tag of the first ``n`` bytes; returns the new length."""
+    """Append the HMAC-SHA256 tag of the first ``n`` bytes; returns the new length.
+
+    Parameters
+    ----------
+    buf
+        The packet buffer.
+    n
+        The packet's length, bytes.
+    key
+        The shared key.
+
+    Returns
+    -------
+    int
+        The length with the tag.
+    """
     buf[n : n + TAG_SIZE] = np.frombuffer(
         hmac.new(key, buf[:n].tobytes(), sha256).digest(), np.uint8
     )
@@ -320,7 +369,22 @@ def add_tag(buf: NDArray[np.uint8], n: int, key: bytes) -> int:
 
 
 def verify_tag(buf: NDArray[np.uint8], n: int, key: bytes) -> bool:
-    """Whether the last 32 of ``n`` bytes are the HMAC-SHA256 tag of the others."""
+    """Whether the last 32 of ``n`` bytes are the HMAC-SHA256 tag of the others.
+
+    Parameters
+    ----------
+    buf
+        The packet buffer.
+    n
+        The packet's length with its tag, bytes.
+    key
+        The shared key.
+
+    Returns
+    -------
+    bool
+        Whether the tag is right.
+    """
     if n < TAG_SIZE:
         return False
     body = buf[: n - TAG_SIZE].tobytes()

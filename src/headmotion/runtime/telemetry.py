@@ -99,6 +99,20 @@ def parse_endpoint(option: str, text: str, loopback_only: bool = True) -> Endpoi
     """``tcp://HOST:PORT``; ``HOST`` must be a loopback address (or ``localhost``) unless
     ``loopback_only`` is false (the dashboard connecting to a tunnel, say).
 
+    Parameters
+    ----------
+    option
+        The option's name, for messages.
+    text
+        The endpoint.
+    loopback_only
+        Refuse a host off loopback.
+
+    Returns
+    -------
+    Endpoint
+        The host and port.
+
     Raises
     ------
     UserError
@@ -140,7 +154,18 @@ def parse_endpoint(option: str, text: str, loopback_only: bool = True) -> Endpoi
 
 
 def decimation_for(config: Config) -> int:
-    """Control samples per telemetry message: the control rate over the telemetry rate."""
+    """Control samples per telemetry message: the control rate over the telemetry rate.
+
+    Parameters
+    ----------
+    config
+        The configuration (the control rate, ``runtime.telemetry_rate_hz``).
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
     ratio = config.control_rate_hz / config.runtime.telemetry_rate_hz
     return max(1, round(ratio))
 
@@ -152,6 +177,20 @@ def _bound(socket: zmq.Socket[bytes]) -> str:
 
 def bind(socket: zmq.Socket[bytes], option: str, endpoint: Endpoint) -> str:
     """Bind ``socket`` and return the endpoint it got (port 0: a free port).
+
+    Parameters
+    ----------
+    socket
+        A ZeroMQ socket.
+    option
+        The option's name, for messages.
+    endpoint
+        Where to bind.
+
+    Returns
+    -------
+    str
+        The bound endpoint's URL.
 
     Raises
     ------
@@ -173,7 +212,18 @@ def _json_number(value: float) -> float | None:
 
 
 def sample_message(row: np.ndarray) -> dict[str, Any]:
-    """The JSON object of one telemetry sample (see the module notes)."""
+    """The JSON object of one telemetry sample (see the module notes).
+
+    Parameters
+    ----------
+    row
+        One log row (:data:`~headmotion.runtime.logs.ROW`).
+
+    Returns
+    -------
+    dict
+        The row's fields, the state names and the alarm names.
+    """
     values = [_json_number(v) for v in row.tolist()]
     message: dict[str, Any] = {"v": VERSION, **dict(zip(ROW_FIELDS, values, strict=True))}
     step = int(row[ROW.procedure_state])
@@ -239,7 +289,13 @@ class TelemetryPublisher:
     # -- the loop's side: a decrement, and every N-th sample a copy -------------------------
 
     def on_sample(self, row: np.ndarray) -> None:
-        """Take one log row (the loop's call: no socket, no lock, no wait)."""
+        """Take one log row (the loop's call: no socket, no lock, no wait).
+
+        Parameters
+        ----------
+        row
+            The row (:data:`~headmotion.runtime.logs.ROW`).
+        """
         alarms = row[ROW.alarms]
         if alarms:  # one-sample alarms (an operator request, an overrun) must not be lost
             self._alarms |= int(alarms)
@@ -256,6 +312,13 @@ class TelemetryPublisher:
     # -- the publishing thread ----------------------------------------------------------------
 
     def start(self) -> TelemetryPublisher:
+        """Start the publishing thread.
+
+        Returns
+        -------
+        TelemetryPublisher
+            Itself.
+        """
         self._thread.start()
         return self
 
@@ -271,7 +334,13 @@ class TelemetryPublisher:
                 self.published += 1
 
     def status(self) -> dict[str, Any]:
-        """The status message (see the module notes)."""
+        """The status message (see the module notes).
+
+        Returns
+        -------
+        dict
+            Rate, decimation and the counts.
+        """
         return {
             "v": VERSION,
             "rate_hz": self.rate_hz,
@@ -319,6 +388,18 @@ def parse_command(frames: list[bytes], max_bytes: int) -> tuple[int, str, str]:
 
     Only the supervisor's safety requests pass: ``{"request": "RETRACT"}``, ``{"request":
     "HOLD"}`` and ``{"request": "REARM", "confirm": true}``.
+
+    Parameters
+    ----------
+    frames
+        The message's frames.
+    max_bytes
+        The largest message taken.
+
+    Returns
+    -------
+    code, name, error
+        The request code (0 when rejected), its name, and why it was rejected.
     """
     if len(frames) != 1:
         return 0, "", f"one frame expected, got {len(frames)}"
@@ -399,11 +480,29 @@ class CommandServer:
         self._thread = threading.Thread(target=self._run, name="headmotion-commands", daemon=True)
 
     def start(self) -> CommandServer:
+        """Start the serving thread.
+
+        Returns
+        -------
+        CommandServer
+            Itself.
+        """
         self._thread.start()
         return self
 
     def handle(self, frames: list[bytes]) -> dict[str, Any]:
-        """Check, forward and answer one message."""
+        """Check, forward and answer one message.
+
+        Parameters
+        ----------
+        frames
+            The message's frames.
+
+        Returns
+        -------
+        dict
+            The reply: ``ok`` and the request, or the error.
+        """
         # the time is read before the loop can take the request: the event's t_s is never
         # after the sample that acts on it, however long this thread waits for the GIL
         arrived = self.clock()
@@ -523,7 +622,13 @@ class RuntimeChannels:
             return make(Endpoint(endpoint.host, 0))
 
     def device_time(self) -> float:
-        """The device time of the last row telemetry took, s (0 without telemetry)."""
+        """The device time of the last row telemetry took, s (0 without telemetry).
+
+        Returns
+        -------
+        float
+            The time, s.
+        """
         publisher = self.publisher
         if publisher is None or publisher.head == 0:
             return 0.0
@@ -534,7 +639,13 @@ class RuntimeChannels:
         return self.publisher.on_sample if self.publisher is not None else None
 
     def describe(self) -> dict[str, Any]:
-        """The bound endpoints, for the console and the run log."""
+        """The bound endpoints, for the console and the run log.
+
+        Returns
+        -------
+        dict
+            The telemetry and command endpoints, and the telemetry rate.
+        """
         return {
             "telemetry": self.publisher.endpoint if self.publisher is not None else None,
             "rate_hz": self.publisher.rate_hz if self.publisher is not None else None,
@@ -542,6 +653,13 @@ class RuntimeChannels:
         }
 
     def start(self) -> RuntimeChannels:
+        """Start the channels' threads.
+
+        Returns
+        -------
+        RuntimeChannels
+            Itself.
+        """
         if self.server is not None:
             self.server.start()
         if self.publisher is not None:
@@ -556,7 +674,13 @@ class RuntimeChannels:
         self.context.term()
 
     def counts(self) -> dict[str, int]:
-        """What went through: published, overwritten, commands accepted and rejected."""
+        """What went through: published, overwritten, commands accepted and rejected.
+
+        Returns
+        -------
+        dict
+            The counts by name.
+        """
         return {
             "published": self.publisher.published if self.publisher is not None else 0,
             "overwritten": self.publisher.overwritten if self.publisher is not None else 0,
@@ -570,6 +694,18 @@ def channel_endpoints(
 ) -> tuple[Endpoint | None, Endpoint | None, tuple[bool, bool]]:
     """The endpoints of ``headmotion run --telemetry/--commands/--no-telemetry/--no-commands``
     and, for each, whether it is the default (which falls back to a free port when taken).
+
+    Parameters
+    ----------
+    telemetry, commands
+        The ``--telemetry`` and ``--commands`` values, or None.
+    no_telemetry, no_commands
+        The ``--no-telemetry`` and ``--no-commands`` flags.
+
+    Returns
+    -------
+    telemetry, commands, defaults
+        The endpoints (None when off) and whether each is the default.
 
     Raises
     ------
