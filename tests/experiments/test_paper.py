@@ -17,8 +17,12 @@ SHARED_REFERENCE = (
 
 
 def test_packaged_reference_equals_shared_copy() -> None:
+    """The packaged tables equal the project's shared copy, ``../shared`` beside the checkout."""
     if not SHARED_REFERENCE.exists():
-        pytest.skip("shared reference not present in this checkout")
+        pytest.skip(
+            f"needs ../shared/reference/paper_tables.json beside the checkout (the project's "
+            f"shared folder); not found at {SHARED_REFERENCE}"
+        )
     assert paper_reference() == json.loads(SHARED_REFERENCE.read_text())
 
 
