@@ -207,15 +207,16 @@ def test_device_ignores_other_peers_and_bad_commands(device_sim, tmp_path: Path)
         intruder.bind(("127.0.0.1", 0))
         intruder.settimeout(0.2)
         for kind, a in ((wire.HELLO, 1e6), (wire.COMMAND, 5.0), (wire.COMMAND, -5.0)):
-            n = wire.encode(buf, words, wire.packet_fields(kind, 1, 0, a, 0.0, 0.0, wire.ENABLE))
+            if kind == wire.HELLO:
+                n = wire.encode_hello(buf, 1, 0, int(a))
+            else:
+                n = wire.encode_command(buf, words, 1, 0, a, 0.0, wire.ENABLE)
             intruder.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
         with pytest.raises(TimeoutError):
             intruder.recv(256)  # never answered
         # from the paired address: a voltage beyond the stage's limit, and a NaN, are refused
         for stage_v in (1e9, math.nan):
-            n = wire.encode(
-                buf, words, wire.packet_fields(wire.COMMAND, 1, 0, stage_v, 0.0, 0.0, wire.ENABLE)
-            )
+            n = wire.encode_command(buf, words, 1, 0, stage_v, 0.0, wire.ENABLE)
             link._socket.send(buf[:n].tobytes())  # type: ignore[union-attr]
         time.sleep(0.05)
         assert not link.read(time.monotonic_ns() + 50_000_000)  # no sample answers them
@@ -248,8 +249,8 @@ def test_fuzzed_datagrams_never_stop_the_device(device_sim_for_fuzz, datagrams) 
 def test_after_fuzzed_datagrams_the_device_still_pairs(device_sim_for_fuzz) -> None:
     """The same device as the fuzz test's: alive, a valid HELLO still pairs, nothing moved."""
     sim, sender = device_sim_for_fuzz
-    buf, words = wire.packet_buffer()
-    n = wire.encode(buf, words, wire.packet_fields(wire.HELLO, 0, 0, 1e6, 0.0, 0.0, 0))
+    buf, _ = wire.packet_buffer()
+    n = wire.encode_hello(buf, 0, 0, 1_000_000)
     sender.setblocking(True)
     sender.settimeout(2.0)
     sender.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
@@ -291,14 +292,12 @@ def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
 
     def serve() -> None:
         data, peer = device.recvfrom(256)  # the HELLO
-        n = wire.encode(buf, words, wire.packet_fields(wire.HELLO, 0, 0, 1_000_000.0, 0.0, 0.0, 0))
+        n = wire.encode_hello(buf, 0, 0, 1_000_000)
         device.sendto(buf[:n].tobytes(), peer)
         for _ in range(200):
             data, peer = device.recvfrom(256)
             seq = int.from_bytes(data[4:8], "little")
-            n = wire.encode(
-                buf, words, wire.packet_fields(wire.SAMPLE, seq, seq * 1_000_000, 0.1, 0.04, 0.0, 3)
-            )
+            n = wire.encode_sample(buf, words, seq, seq * 1_000_000, 0.1, 0.04, 0.0, 3)
             held.append((seq, buf[:n].tobytes()))
             if len(held) > 150:  # the stall is over: everything it held, in order
                 for _, packet in held:

@@ -27,7 +27,12 @@ def reference_packet(kind: int, seq: int, time_ns: int, *payload: float | int) -
 
 def encoded(kind: int, seq: int, time_ns: int, a: float, b: float, c: float, flags: int) -> bytes:
     buf, words = wire.packet_buffer()
-    n = wire.encode(buf, words, wire.packet_fields(kind, seq, time_ns, a, b, c, flags))
+    if kind == wire.HELLO:
+        n = wire.encode_hello(buf, seq, time_ns, int(a))
+    elif kind == wire.SAMPLE:
+        n = wire.encode_sample(buf, words, seq, time_ns, a, b, c, flags)
+    else:
+        n = wire.encode_command(buf, words, seq, time_ns, a, b, flags)
     return buf[:n].tobytes()
 
 
@@ -112,7 +117,7 @@ def test_bad_packets_are_rejected(name: str, packet: bytes, status: int) -> None
 def test_tag_is_hmac_sha256() -> None:
     key = b"0123456789abcdef"
     buf, words = wire.packet_buffer()
-    n = wire.encode(buf, words, wire.packet_fields(wire.COMMAND, 1, 2, 0.5, 0.0, 0.0, 0))
+    n = wire.encode_command(buf, words, 1, 2, 0.5, 0.0, 0)
     body = buf[:n].tobytes()
     tagged = wire.add_tag(buf, n, key)
     assert buf[n:tagged].tobytes() == hmac.new(key, body, sha256).digest()

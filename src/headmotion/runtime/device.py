@@ -217,7 +217,6 @@ class UdpDevice(Device):
         self._socket: socket.socket | None = None
         self._rx, self._rx_words = wire.packet_buffer()
         self._tx, self._tx_words = wire.packet_buffer()
-        self._tx_fields = np.zeros(wire.N_FIELDS)
         self._fields = np.zeros(wire.N_FIELDS)
         self._expected = -1  # the seq of the sample that answers the last command
         self._unanswered = np.full(LATE_WINDOW, -1, dtype=np.int64)  # commands not answered
@@ -272,8 +271,7 @@ class UdpDevice(Device):
         period_ns = round(self.control_period_s * 1e9)
         give_up = time.monotonic_ns() + round(self.answer_timeout_s * 1e9)
         while time.monotonic_ns() < give_up:
-            hello = wire.packet_fields(wire.HELLO, 0, self._now(), period_ns, out=self._tx_fields)
-            self._send(int(wire.encode(self._tx, self._tx_words, hello)))
+            self._send(int(wire.encode_hello(self._tx, 0, self._now(), period_ns)))
             wait_until = min(give_up, time.monotonic_ns() + 100_000_000)
             while (n := self._receive(wait_until)) >= 0:
                 if self._decode(n) == wire.OK and self._fields[FIELD.kind] == wire.HELLO:
@@ -349,17 +347,15 @@ class UdpDevice(Device):
             self._unanswered[self._expected % len(self._unanswered)] = self._expected
             self.counts.lost += 1
         self._expected = seq & 0xFFFFFFFF
-        fields = wire.packet_fields(
-            wire.COMMAND,
+        n = wire.encode_command(
+            self._tx,
+            self._tx_words,
             seq,
             self._now(),
             stage_v,
             cutter_target_mm,
-            0.0,
             wire.ENABLE if enable else 0,
-            out=self._tx_fields,
         )
-        n = wire.encode(self._tx, self._tx_words, fields)
         self._send(int(n))
 
     def close(self) -> None:

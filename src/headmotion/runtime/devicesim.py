@@ -151,7 +151,6 @@ class DeviceSim:
         self._rx, self._rx_words = wire.packet_buffer()
         self._tx, self._tx_words = wire.packet_buffer()
         self._fields = np.zeros(wire.N_FIELDS)
-        self._tx_fields = np.zeros(wire.N_FIELDS)
         self.peer: tuple[str, int] | None = None
         self.command = 0.0
         self.cutter_target = config.cutter.in_tube_mm
@@ -176,7 +175,8 @@ class DeviceSim:
         rig = self.rig
         plant_period(rig.params, rig.state.copy(), rig.head_samples, self.noise_key, 0, 0.0, 0.0)
         wire.decode(self._rx, self._rx_words, 0, False, self._fields)
-        wire.encode(self._tx, self._tx_words, wire.packet_fields(wire.HELLO, out=self._tx_fields))
+        wire.encode_hello(self._tx, 0, 0, 0)
+        wire.encode_sample(self._tx, self._tx_words, 0, 0, 0.0, 0.0, 0.0, 0)
         ts = self.config.simulation.control_period_s
         fault_kinds.late_steps(rig.params, 0, ts, plant.PARAMS.faults)
 
@@ -270,8 +270,7 @@ class DeviceSim:
         self._answer_hello()
 
     def _answer_hello(self) -> None:
-        hello = wire.packet_fields(wire.HELLO, 0, self._now(), self.period_ns, out=self._tx_fields)
-        self._send(int(wire.encode(self._tx, self._tx_words, hello)))
+        self._send(int(wire.encode_hello(self._tx, 0, self._now(), self.period_ns)))
 
     def _take_command(self) -> None:
         stage_v = float(self._fields[FIELD.a])
@@ -381,17 +380,17 @@ class DeviceSim:
         flags |= wire.DRIVE_ENABLED if (self.enable and not self.tripped) else 0
         flags |= wire.WATCHDOG_TRIPPED if self.tripped else 0
         flags |= wire.COMMAND_MISSED if missed else 0
-        fields = wire.packet_fields(
-            wire.SAMPLE,
+        n = wire.encode_sample(
+            self._tx,
+            self._tx_words,
             seq,
             (self.k - 1) * self.period_ns,  # the sampling instant on the rig's clock
             s[plant.STATE.encoder_reading],
             s[plant.STATE.force_reading],
             s[plant.CUTTER],
             flags,
-            out=self._tx_fields,
         )
-        self._send(int(wire.encode(self._tx, self._tx_words, fields)))
+        self._send(int(n))
 
     def serve(self, duration_s: float | None = None) -> dict[str, Any]:
         """Serve until ``stop`` is set or ``duration_s`` has passed; returns the summary.

@@ -234,7 +234,8 @@ def warm_up(config: Config, mode: Mode) -> None:
     outcome.event(-1, -1, 0, 0, 0, 0)
     buf, words = wire.packet_buffer()
     fields = np.zeros(wire.N_FIELDS)
-    n = wire.encode(buf, words, wire.packet_fields(wire.COMMAND))
+    wire.encode_hello(buf, 0, 0, 0)
+    n = wire.encode_command(buf, words, 0, 0, 0.0, 0.0, 0)
     wire.decode(buf, words, n, False, fields)
 
 

@@ -168,47 +168,6 @@ def _get_u64(buf: NDArray[np.uint8], at: int) -> int:
     return value
 
 
-def packet_fields(
-    kind: int,
-    seq: int = 0,
-    time_ns: int = 0,
-    a: float = 0.0,
-    b: float = 0.0,
-    c: float = 0.0,
-    flags: int = 0,
-    out: NDArray[np.float64] | None = None,
-) -> NDArray[np.float64]:
-    """A packet's fields (:data:`FIELD`), for :func:`encode`.
-
-    Parameters
-    ----------
-    kind
-        ``HELLO``, ``SAMPLE`` or ``COMMAND``.
-    seq, time_ns
-        The sequence number and the sender's clock, ns.
-    a, b, c
-        The kind's values (see :class:`Fields`).
-    flags
-        The kind's flags.
-    out
-        A vector of :data:`N_FIELDS` to fill (none is allocated then), or None.
-
-    Returns
-    -------
-    numpy.ndarray
-        The fields.
-    """
-    fields = np.zeros(N_FIELDS) if out is None else out
-    fields[FIELD.kind] = kind
-    fields[FIELD.seq] = seq
-    fields[FIELD.time_ns] = time_ns
-    fields[FIELD.a] = a
-    fields[FIELD.b] = b
-    fields[FIELD.c] = c
-    fields[FIELD.flags] = flags
-    return fields
-
-
 def packet_buffer() -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
     """A buffer for one packet, as bytes and as the float64 view of the same memory.
 
@@ -224,55 +183,126 @@ def packet_buffer() -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
     return words.view(np.uint8), words
 
 
-@njit(cache=True)
-def encode(buf: NDArray[np.uint8], words: NDArray[np.float64], fields: NDArray[np.float64]) -> int:
-    """Write a packet into ``buf`` (without a key tag), the mirror of :func:`decode`.
-
-    Parameters
-    ----------
-    buf, words
-        The packet buffer, as bytes and as float64 words (:func:`packet_buffer`).
-    fields
-        The packet's fields (:data:`FIELD`): its kind, sequence number, time (ns), the values
-        ``a``, ``b``, ``c`` of its kind and its flags.
-
-    Returns
-    -------
-    int
-        The packet's length, bytes.
-    """
-    kind = int(fields[FIELD.kind])
-    seq = int(fields[FIELD.seq])
-    time_ns = int(fields[FIELD.time_ns])
-    a = fields[FIELD.a]
-    b = fields[FIELD.b]
-    c = fields[FIELD.c]
-    flags = int(fields[FIELD.flags])
+@njit(cache=True, inline="always")
+def _header(buf: NDArray[np.uint8], kind: int, seq: int, time_ns: int) -> int:
     buf[0] = MAGIC_0
     buf[1] = MAGIC_1
     buf[2] = VERSION
     buf[3] = kind
     _put_u32(buf, 4, seq & 0xFFFFFFFF)
     _put_u64(buf, 8, time_ns)
-    at = HEADER_SIZE
-    if kind == HELLO:
-        _put_u64(buf, at, int(a))
-        at += 8
-    elif kind == SAMPLE:
-        words[2] = a
-        words[3] = b
-        words[4] = c
-        _put_u32(buf, at + 24, flags)
-        _put_u32(buf, at + 28, 0)
-        at += 32
-    else:
-        words[2] = a
-        words[3] = b
-        _put_u32(buf, at + 16, flags)
-        _put_u32(buf, at + 20, 0)
-        at += 24
+    return HEADER_SIZE
+
+
+@njit(cache=True, inline="always")
+def _finish(buf: NDArray[np.uint8], at: int) -> int:
     _put_u32(buf, at, crc32(buf, at))
     return at + CRC_SIZE
+
+
+@njit(cache=True)
+def encode_hello(buf: NDArray[np.uint8], seq: int, time_ns: int, period_ns: int) -> int:
+    """Write a HELLO packet into ``buf`` (without a key tag).
+
+    Parameters
+    ----------
+    buf
+        The packet buffer's bytes (:func:`packet_buffer`).
+    seq
+        The sequence number.
+    time_ns
+        The sender's clock, ns.
+    period_ns
+        The control period, ns (0 from the controller).
+
+    Returns
+    -------
+    int
+        The packet's length, bytes.
+    """
+    at = _header(buf, HELLO, seq, time_ns)
+    _put_u64(buf, at, period_ns)
+    return _finish(buf, at + 8)
+
+
+@njit(cache=True)
+def encode_sample(
+    buf: NDArray[np.uint8],
+    words: NDArray[np.float64],
+    seq: int,
+    time_ns: int,
+    position_mm: float,
+    force_n: float,
+    cutter_mm: float,
+    flags: int,
+) -> int:
+    """Write a SAMPLE packet into ``buf`` (without a key tag).
+
+    Parameters
+    ----------
+    buf, words
+        The packet buffer, as bytes and as float64 words (:func:`packet_buffer`).
+    seq
+        The command this sample answers.
+    time_ns
+        The sampling instant on the device's clock, ns.
+    position_mm, force_n, cutter_mm
+        The encoder, force-sensor and CR mechanism readings.
+    flags
+        ``POSITION_VALID``, ``FORCE_VALID``, ``DRIVE_ENABLED``, ... or'ed.
+
+    Returns
+    -------
+    int
+        The packet's length, bytes.
+    """
+    at = _header(buf, SAMPLE, seq, time_ns)
+    words[2] = position_mm
+    words[3] = force_n
+    words[4] = cutter_mm
+    _put_u32(buf, at + 24, flags)
+    _put_u32(buf, at + 28, 0)
+    return _finish(buf, at + 32)
+
+
+@njit(cache=True)
+def encode_command(
+    buf: NDArray[np.uint8],
+    words: NDArray[np.float64],
+    seq: int,
+    time_ns: int,
+    stage_v: float,
+    cutter_target_mm: float,
+    flags: int,
+) -> int:
+    """Write a COMMAND packet into ``buf`` (without a key tag).
+
+    Parameters
+    ----------
+    buf, words
+        The packet buffer, as bytes and as float64 words (:func:`packet_buffer`).
+    seq
+        The sequence number.
+    time_ns
+        The controller's clock, ns.
+    stage_v
+        The stage command, V.
+    cutter_target_mm
+        The CR mechanism's target, mm.
+    flags
+        ``ENABLE`` or 0.
+
+    Returns
+    -------
+    int
+        The packet's length, bytes.
+    """
+    at = _header(buf, COMMAND, seq, time_ns)
+    words[2] = stage_v
+    words[3] = cutter_target_mm
+    _put_u32(buf, at + 16, flags)
+    _put_u32(buf, at + 20, 0)
+    return _finish(buf, at + 24)
 
 
 @njit(cache=True)
