@@ -279,3 +279,43 @@ def test_stack_batch_pads_stacks_and_keeps_the_bundle() -> None:
     assert batch.seed.dtype == np.int64 and batch.seed.tolist() == [7, 8]
     with pytest.raises(ValueError, match="at least one"):
         stack_batch([])
+
+
+BUNDLES = {"ScenarioArrays", "ProcedureArrays", "ProcedureOutputs", "PlantArrays"}
+
+
+def test_bundles_are_unpacked_at_entry_never_handed_to_inlined_blocks() -> None:
+    """A kernel unpacks its bundle once at its entry; an inlined block gets arrays. Handed
+    into inlined blocks, a bundle made the clean-up pass (headmotion.compiled) compute other
+    numbers than plain numba does (measured in issue 15), so no compiled function may do it."""
+    modules = package_modules()
+    inlined = {
+        node.name
+        for tree in modules.values()
+        for node in tree.body
+        if isinstance(node, ast.FunctionDef)
+        and any("inline=" in ast.unparse(d) for d in node.decorator_list)
+    }
+    handed = []
+    for module, tree in modules.items():
+        for function in [n for n in tree.body if isinstance(n, ast.FunctionDef)]:
+            if not is_compiled(function):
+                continue
+            bundles = {
+                a.arg
+                for a in function.args.args
+                if a.annotation is not None and ast.unparse(a.annotation) in BUNDLES
+            }
+            for node in ast.walk(function):
+                if (
+                    isinstance(node, ast.Assign)
+                    and isinstance(node.value, ast.Call)
+                    and ast.unparse(node.value.func) in BUNDLES
+                ):
+                    bundles |= {t.id for t in node.targets if isinstance(t, ast.Name)}
+            for node in ast.walk(function):
+                if isinstance(node, ast.Call) and ast.unparse(node.func).split(".")[-1] in inlined:
+                    names = [a.id for a in node.args if isinstance(a, ast.Name)]
+                    handed += [f"{module}.{function.name}: {n}" for n in names if n in bundles]
+    assert len(inlined) > 50
+    assert not handed, handed

@@ -24,6 +24,13 @@ too, but pays for the parfor passes: the procedure kernel then took 34 s to comp
 21 s. Aliasing, the first suspect, was ruled out: compiling with numba's ``noalias`` flag
 forced on changed nothing. Hoisting every parameter into locals would have meant rewriting
 every block, and ``_nrt=False`` forbids the kernels' scratch arrays.
+
+What the pass is safe for (issue 15): a kernel takes a bundle (a NamedTuple of arrays), takes
+its arrays out once at its entry, and hands arrays, never the bundle, to the inlined blocks.
+Handed into inlined blocks instead, a bundle made the simulation kernel compute other numbers
+with this pass than with plain ``@njit`` (measured on the paper preset: the plant's state and
+the cascade's, each bundled alone, both diverged within 5 s), while the unpacked kernel is bit
+for bit the plain one. ``tests/test_layout.py`` keeps bundles out of inlined blocks.
 """
 
 from __future__ import annotations
