@@ -206,14 +206,14 @@ def run_procedure(
     key = stream_key(arrays.seed)
     ts = plant_p[plant.PARAMS.control_period]
     n_record = record.shape[0]
-    fault_list = plant.PARAMS.faults
-    n_faults = faults.fault_count(plant_p, fault_list)
+    faults_at = plant.PARAMS.faults  # where the fault list lies in the plant's parameters
+    n_faults = faults.fault_count(plant_p, faults_at)
     for i in range(detections.shape[0]):
         detections[i, DETECTION.observable] = NOT_DETECTED
         detections[i, DETECTION.detected] = NOT_DETECTED
-    supervisor_p = CONTROLLER_PARAMS.supervisor
-    stall_voltage = cp[supervisor_p + sup.PARAMS.stall_voltage]
-    stall_window = int(cp[supervisor_p + sup.PARAMS.stall_samples])
+    supervisor_at = CONTROLLER_PARAMS.supervisor
+    stall_voltage = cp[supervisor_at + sup.PARAMS.stall_voltage]
+    stall_window = int(cp[supervisor_at + sup.PARAMS.stall_samples])
     driven = np.zeros(detections.shape[0], dtype=np.int64)  # stalled and driven, in a row
 
     command = 0.0
@@ -246,7 +246,7 @@ def run_procedure(
         position = plant_s[plant.POSITION]
         max_true = max(max_true, true_force)
 
-        late = faults.late_steps(plant_p, k, ts, fault_list)
+        late = faults.late_steps(plant_p, k, ts, faults_at)
         if late > 0 and k >= skip_until:
             skip_until = k + late
         sampled = k >= skip_until
@@ -280,9 +280,9 @@ def run_procedure(
 
         step_now = int(cs[PROCEDURE + steps.STATE.step])
         mode_now = int(cs[SUPERVISOR + sup.STATE.mode])
-        stalled = faults.stage_stalled(plant_p, k, fault_list)
+        stalled = faults.stage_stalled(plant_p, k, faults_at)
         for i in range(n_faults):
-            slot = faults.slot_at(i, fault_list)
+            slot = faults.slot_at(i, faults_at)
             start = plant_p[slot + faults.SLOT.start]
             if k < start:
                 continue
