@@ -9,6 +9,19 @@ the model order, and batches of scenarios stack into 2-D arrays.
 Packed filter layout (``DF_PARAMS`` entries)::
 
     [order, b_0 .. b_MAX_ORDER, a_1 .. a_MAX_ORDER]     (a_0 = 1)
+
+A filter of higher order with its poles near z = 1 is ill-conditioned as one polynomial: its DC
+gain is a ratio of coefficient sums that cancel (for the Kalman estimator's fifth-order E_x at
+1 kHz, ``a(1)`` is about 1.6e-11 of coefficients of order 10, so one rounding of one coefficient
+moves its response at 0.1 Hz by about 4e-5, a third of ``1 - E_x`` there). Such a filter is
+packed as a gain and a cascade of second-order sections instead (:class:`SectionFilter`), in
+the same ``DF_PARAMS`` entries, marked by a negative count::
+
+    [-n_sections, gain, (beta_1, beta_2, alpha_1, alpha_2) x SECTIONS]
+
+each section ``(1 + beta_1 z^-1 + beta_2 z^-2)/(1 + alpha_1 z^-1 + alpha_2 z^-2)`` run in
+direct form II transposed on its own two states; there the same rounding moves the response by
+about 1e-11.
 """
 
 from __future__ import annotations
@@ -26,6 +39,11 @@ DF_ORDER = 0
 DF_B = 1
 DF_A = DF_B + MAX_ORDER + 1
 DF_PARAMS = DF_A + MAX_ORDER
+SECTIONS = MAX_ORDER // 2
+SEC_GAIN = 1
+SEC_FIRST = 2
+SEC_SIZE = 4
+assert SEC_FIRST + SECTIONS * SEC_SIZE == DF_PARAMS  # the two packings share one length
 
 Method = Literal["tustin", "zoh"]
 _SCIPY_METHOD = {"tustin": "bilinear", "zoh": "zoh"}
@@ -148,6 +166,78 @@ class DigitalFilter:
         return state
 
 
+@dataclass(frozen=True)
+class SectionFilter:
+    """A discrete SISO filter as a gain and a cascade of second-order sections, each run in
+    direct form II transposed (``scipy.signal.sosfilt``'s form), the state held outside.
+
+    Parameters
+    ----------
+    gain
+        The numerator's leading coefficient, applied at the input.
+    sections
+        One row ``(beta_1, beta_2, alpha_1, alpha_2)`` per section, at most :data:`SECTIONS`:
+        ``(1 + beta_1 z^-1 + beta_2 z^-2)/(1 + alpha_1 z^-1 + alpha_2 z^-2)``.
+    """
+
+    gain: float
+    sections: NDArray[np.float64]
+
+    @classmethod
+    def tustin(
+        cls, num: list[float] | tuple[float, ...], den: list[float] | tuple[float, ...], dt: float
+    ) -> SectionFilter:
+        """The Tustin equivalent of a proper continuous transfer function (coefficients,
+        highest power first), from its poles and zeros, each near pole paired with its
+        nearest zero.
+
+        The roots are found in s, where they are well separated, and mapped one by one: the
+        polynomial in z is never formed.
+        """
+        zeros, poles, k = scipy.signal.tf2zpk(np.asarray(num, float), np.asarray(den, float))
+        if len(zeros) > len(poles):
+            raise ValueError("transfer function is not proper")
+        zd, pd, kd = scipy.signal.bilinear_zpk(zeros, poles, k, fs=1.0 / dt)
+        sos = scipy.signal.zpk2sos(zd, pd, kd, pairing="nearest")
+        if len(sos) > SECTIONS:
+            raise ValueError(f"order {len(poles)} exceeds MAX_ORDER = {MAX_ORDER}")
+        leading = sos[:, 0]
+        if np.any(leading == 0.0):
+            raise ValueError("a section with a zero at z = 0 cannot be normalised")
+        sections = np.column_stack([sos[:, 1] / leading, sos[:, 2] / leading, sos[:, 4], sos[:, 5]])
+        return cls(float(np.prod(leading)), sections)
+
+    @property
+    def order(self) -> int:
+        """Number of states (two per section)."""
+        return 2 * len(self.sections)
+
+    def packed(self) -> NDArray[np.float64]:
+        """The flat parameter vector read by :func:`filter_step`."""
+        p = np.zeros(DF_PARAMS)
+        p[DF_ORDER] = -len(self.sections)
+        p[SEC_GAIN] = self.gain
+        p[SEC_FIRST : SEC_FIRST + self.sections.size] = self.sections.ravel()
+        return p
+
+    def steady_state(self, u: float) -> NDArray[np.float64]:
+        """The state (length :data:`MAX_ORDER`) of the filter settled at a constant input."""
+        state = np.zeros(MAX_ORDER)
+        level = self.gain * u
+        for j, (b1, b2, a1, a2) in enumerate(self.sections):
+            b, a = np.array([1.0, b1, b2]), np.array([1.0, a1, a2])
+            state[2 * j : 2 * j + 2] = scipy.signal.lfilter_zi(b, a) * level
+            level *= b.sum() / a.sum()
+        return state
+
+    def dc_gain(self) -> float:
+        """Steady-state output per unit constant input."""
+        gain = self.gain
+        for b1, b2, a1, a2 in self.sections:
+            gain *= (1.0 + b1 + b2) / (1.0 + a1 + a2)
+        return float(gain)
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def filter_step(
     p: NDArray[np.float64], state: NDArray[np.float64], u: float, p_at: int = 0, s_at: int = 0
@@ -157,6 +247,16 @@ def filter_step(
     ``p_at`` and ``s_at`` locate the filter inside larger parameter and state vectors.
     """
     n = int(p[p_at + DF_ORDER])
+    if n < 0:  # a SectionFilter
+        y = p[p_at + SEC_GAIN] * u
+        for j in range(-n):
+            c = p_at + SEC_FIRST + SEC_SIZE * j
+            s = s_at + 2 * j
+            out = y + state[s]
+            state[s] = state[s + 1] + p[c] * y - p[c + 2] * out
+            state[s + 1] = p[c + 1] * y - p[c + 3] * out
+            y = out
+        return y
     if n == 0:
         return p[p_at + DF_B] * u
     y = p[p_at + DF_B] * u + state[s_at + 0]
@@ -170,6 +270,12 @@ def filter_step(
 def filter_dc_gain(p: NDArray[np.float64], p_at: int = 0) -> float:
     """The DC gain ``b(1)/a(1)`` of a packed :class:`DigitalFilter`."""
     n = int(p[p_at + DF_ORDER])
+    if n < 0:  # a SectionFilter: the product of the sections' gains
+        gain = p[p_at + SEC_GAIN]
+        for j in range(-n):
+            c = p_at + SEC_FIRST + SEC_SIZE * j
+            gain *= (1.0 + p[c] + p[c + 1]) / (1.0 + p[c + 2] + p[c + 3])
+        return gain
     numerator = 0.0
     denominator = 1.0
     for i in range(n + 1):

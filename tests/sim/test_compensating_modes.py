@@ -4,6 +4,14 @@ On the ideal preset (no friction, noise or quantisation, contact kept) the stead
 a sine is |T(jw)| A/sqrt(2) with T from :mod:`tests.reference`: python-control loops built
 from the issue's formulas (Q3 in closed form, H = G_m^-1/(T s + 1), the Kalman estimator from
 ``control.lqe``), independently of ``headmotion.analysis``.
+
+The 2e-3 tolerance is for the sampled loop (1 ms, the command held over the period) against the
+continuous prediction: measured here, the deviations are at most 9.1e-4 (force+kf, 1 Hz) and
+they do not depend on rounding. They did for force+kf while its fifth-order estimator ran as
+one polynomial in z: one rounding of its coefficients moved the force RMS at 0.1 Hz by up to
+0.3% and the estimation error by up to 5%, so the result depended on the CPU's LAPACK kernels
+(0.00015435 N here against 0.00015487 N predicted). As second-order sections (lti.SectionFilter)
+the same rounding moves them by about 1e-9 (tests/test_lti.py).
 """
 
 from __future__ import annotations

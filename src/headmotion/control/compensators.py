@@ -40,7 +40,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from headmotion.config import Config
-from headmotion.lti import DigitalFilter, Method, StateSpace
+from headmotion.lti import DigitalFilter, Method, SectionFilter, StateSpace
 
 Polynomial = tuple[float, ...]
 Rational = tuple[Polynomial, Polynomial]
@@ -90,8 +90,23 @@ class LinearEstimator:
             _state_space(self.force_filter).discretize(self.ts, self.method),
         )
 
-    def filters(self) -> tuple[DigitalFilter, DigitalFilter]:
-        """The difference equations of E_x and E_F."""
+    def filters(
+        self,
+    ) -> tuple[DigitalFilter | SectionFilter, DigitalFilter | SectionFilter]:
+        """The difference equations of E_x and E_F.
+
+        With Tustin they are second-order sections (:class:`~headmotion.lti.SectionFilter`):
+        these estimators put poles well below the Q-filter's 4 Hz, at 1 kHz within 1e-3 of
+        z = 1, where one polynomial of order 4-5 is ill-conditioned (the Kalman estimator's
+        response at 0.1 Hz moved by a third of its estimation error with one rounding of one
+        coefficient, and so differed between CPUs whose LAPACK rounds differently). With ZOH
+        they stay in direct form.
+        """
+        if self.method == "tustin":
+            return (
+                SectionFilter.tustin(*self.position_filter, self.ts),
+                SectionFilter.tustin(*self.force_filter, self.ts),
+            )
         position, force = self.discrete()
         return DigitalFilter.from_state_space(position), DigitalFilter.from_state_space(force)
 
