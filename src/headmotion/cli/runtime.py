@@ -40,6 +40,14 @@ KeyOption = Annotated[
         "--key-file", help="Shared key: every packet carries an HMAC-SHA256 tag.", dir_okay=False
     ),
 ]
+LockstepOption = Annotated[
+    bool,
+    typer.Option(
+        "--lockstep",
+        help="Lock-step: the device advances one period per command, with no clock (both "
+        "device-sim and run; for development and tests, never with a rig; docs/runtime.md).",
+    ),
+]
 LOOPBACK = "127.0.0.1"
 
 
@@ -103,10 +111,12 @@ def device_sim(
             "real-time processes starve each other's helper threads).",
         ),
     ] = False,
+    lockstep: LockstepOption = False,
     preset: PresetOption = None,
     config: ConfigOption = None,
 ) -> None:
-    """Serve the simulated rig in real time over the wire protocol (see docs/runtime.md)."""
+    """Serve the simulated rig over the wire protocol, in real time or in lock-step (see
+    docs/runtime.md)."""
     from headmotion.plant.faults import parse_fault
     from headmotion.plant.head import parse_head_motion
     from headmotion.runtime.devicesim import DeviceSim, print_json
@@ -124,7 +134,9 @@ def device_sim(
     motion = parse_head_motion(head_motion or settings.procedure.head_motion)
     faults = [parse_fault(spec, settings) for spec in fault or []]
     try:
-        sim = DeviceSim(settings, motion, faults, number, bind, key, seed, spin=spin)
+        sim = DeviceSim(
+            settings, motion, faults, number, bind, key, seed, spin=spin, lockstep=lockstep
+        )
     except OSError as exc:
         raise UserError(
             f"--port {number} on {bind}: cannot listen there ({exc.strerror})"
@@ -135,7 +147,7 @@ def device_sim(
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    granted = request_realtime() if realtime else None
+    granted = request_realtime() if realtime and not lockstep else None
     if granted is not None:
         print_json(
             {
@@ -194,8 +206,11 @@ def run(
     no_commands: Annotated[
         bool, typer.Option("--no-commands", help="Open no command channel.")
     ] = False,
+    lockstep: LockstepOption = False,
 ) -> None:
-    """Run the controller, supervisor and procedure against a device at the control rate."""
+    """Run the controller, supervisor and procedure against a device at the control rate, or
+    in lock-step with it. Ctrl-C (or SIGTERM) ends the run as its duration would: a RETRACT
+    first if the tube is in contact, then the logs are closed."""
     from headmotion.procedure.controller import check_procedure_config
     from headmotion.runtime.device import UdpDevice, parse_device_url
     from headmotion.runtime.logs import RunLog
@@ -225,7 +240,12 @@ def run(
     status = Status()
     try:
         link = UdpDevice(
-            address, settings.simulation.control_period_s, bind, key, runtime.answer_timeout_s
+            address,
+            settings.simulation.control_period_s,
+            bind,
+            key,
+            runtime.answer_timeout_s,
+            lockstep=lockstep,
         )
         link.open()  # first, so that an absent device is one line at once
         stderr.print("preparing the controller (compiled once, then cached)...")
@@ -250,6 +270,7 @@ def run(
         watcher = _StatusLine(status, settings, json_output)
         channels.start()
         watcher.start()
+        stopping = _StopOnSignal()
         try:
             result = run_loop(
                 link,
@@ -262,14 +283,17 @@ def run(
                 requests,
                 on_sample=channels.on_sample,
                 realtime=realtime,
+                lockstep=lockstep,
+                stop=stopping.requested.is_set,
             )
         finally:
+            stopping.restore()
             watcher.stop()
             channels.close()
             link.close()
     finally:
         if run_log is not None:
-            run_log.event(0.0, "run", "end")
+            run_log.event(float(status.values[6]), "run", "end")  # the last sample's time
             run_log.close()
     summary = result.summary()
     if json_output:
@@ -278,12 +302,18 @@ def run(
     console = stdout_console()
     console.print(f"Realtime: {result.realtime.scheduler}; {result.realtime.memory_lock}.")
     jitter = result.jitter_us
-    console.print(
-        f"{result.samples} samples, {result.missed} missed, {result.overruns} overruns; period "
-        f"jitter p50 {jitter['p50']:.0f} µs, p99 {jitter['p99']:.0f} µs, "
-        f"max {jitter['max']:.0f} µs; controller CPU p50 {result.compute_us['p50']:.1f} µs "
-        "per sample."
-    )
+    if lockstep:
+        console.print(
+            f"{result.samples} samples in lock-step (no clock: no jitter, no overruns); "
+            f"controller CPU p50 {result.compute_us['p50']:.1f} µs per sample."
+        )
+    else:
+        console.print(
+            f"{result.samples} samples, {result.missed} missed, {result.overruns} overruns; "
+            f"period jitter p50 {jitter['p50']:.0f} µs, p99 {jitter['p99']:.0f} µs, "
+            f"max {jitter['max']:.0f} µs; controller CPU p50 {result.compute_us['p50']:.1f} µs "
+            "per sample."
+        )
     packets = summary["packets"]
     console.print("packets: " + ", ".join(f"{name} {value}" for name, value in packets.items()))
     table = Table(title="Events", title_justify="left")
@@ -311,6 +341,28 @@ def _announce_channels(channels: Any, run_log: Any) -> None:
     stderr.print("; ".join(parts) if parts else "no telemetry, no command channel")
     if run_log is not None:
         run_log.event(0.0, "run", "channels", "", json.dumps(where))
+
+
+class _StopOnSignal:
+    """SIGINT and SIGTERM ask the loop to end the run (the first time; the second time
+    SIGINT interrupts at once)."""
+
+    def __init__(self) -> None:
+        self.requested = threading.Event()
+        self._previous = {
+            number: signal.signal(number, self._handle)
+            for number in (signal.SIGINT, signal.SIGTERM)
+        }
+
+    def _handle(self, number: int, _frame: Any) -> None:
+        if self.requested.is_set() and number == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested.set()
+        stderr.print("stopping: the run ends as its duration would (Ctrl-C again to interrupt)")
+
+    def restore(self) -> None:
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
 
 
 class _StatusLine:

@@ -159,6 +159,10 @@ class UdpDevice(Device):
         Shared key: every packet then carries an HMAC-SHA256 tag, checked on receipt.
     answer_timeout_s
         How long to wait for the device to answer the HELLO.
+    lockstep
+        Pair in lock-step (the HELLO's :data:`~headmotion.runtime.protocol.LOCKSTEP` flag):
+        the device advances one period per command, with no clock. A device in the other mode
+        is refused with one line.
     """
 
     def __init__(
@@ -168,8 +172,10 @@ class UdpDevice(Device):
         bind: str = "127.0.0.1",
         key: bytes | None = None,
         answer_timeout_s: float = 2.0,
+        lockstep: bool = False,
     ) -> None:
         super().__init__(control_period_s)
+        self.lockstep = lockstep
         self.address = address
         self.bind = bind
         self.key = key
@@ -231,17 +237,27 @@ class UdpDevice(Device):
             raise DeviceError(f"{self.url}: cannot open a socket to it ({exc.strerror})") from None
         period_ns = round(self.control_period_s * 1e9)
         give_up = time.monotonic_ns() + round(self.answer_timeout_s * 1e9)
+        flags = wire.LOCKSTEP if self.lockstep else 0
         while time.monotonic_ns() < give_up:
             self._send(
                 int(
                     wire.encode(
-                        self._tx, self._tx_words, wire.HELLO, 0, self._now(), period_ns, 0, 0, 0
+                        self._tx, self._tx_words, wire.HELLO, flags, self._now(), period_ns, 0, 0, 0
                     )
                 )
             )
             wait_until = min(give_up, time.monotonic_ns() + 100_000_000)
             while (n := self._receive(wait_until)) >= 0:
                 if self._decode(n) == wire.OK and self._fields[FIELD.kind] == wire.HELLO:
+                    device_lockstep = bool(int(self._fields[FIELD.seq]) & wire.LOCKSTEP)
+                    if device_lockstep != self.lockstep:
+                        raise DeviceError(
+                            f"{self.url} is in lock-step (headmotion device-sim --lockstep): "
+                            "give run --lockstep too"
+                            if device_lockstep
+                            else f"{self.url} runs in real time: run --lockstep needs "
+                            "headmotion device-sim --lockstep"
+                        )
                     self._paired = True
                     return
         raise DeviceError(

@@ -7,8 +7,10 @@ came a whole period late: the drive held the previous command through the ticks 
 is answered with the next SAMPLE.
 
 * **Pairing.** The first valid HELLO pairs the device with its sender; datagrams from any other
-  address are counted (``unknown_peer``) and ignored. After its watchdog has tripped the device
-  accepts a HELLO from a new controller.
+  address are counted (``unknown_peer``) and ignored. After its watchdog has tripped, or when
+  the paired controller never enabled the drive and has been silent for
+  ``runtime.silence_timeout_s`` (a start that failed), the device accepts a HELLO from a new
+  controller.
 * **Commands** must come from the paired peer, carry the key's tag when a key is set, and hold a
   finite voltage within the stage's command limit; any other is counted and not applied.
 * **Watchdog.** Armed by the first valid command that enables the drive; with no valid
@@ -19,6 +21,17 @@ is answered with the next SAMPLE.
 * **Faults** (``--fault``) are injected here, on the device side: the sensor faults, the
   stall and the startle by the rig itself, a dropout as a force sample flagged missing, and an
   overrun as samples not sent for that long.
+* **Sessions.** Each pairing starts a fresh rig (at rest, the head motion and the noise from
+  their start) and a fresh clock, so one session never inherits another's position or time.
+* **Lock-step** (``lockstep``): for development without real-time guarantees, every valid
+  COMMAND advances the rig exactly one period and is answered, however long it took to come;
+  there is no clock, so no watchdog and no missed periods. An overrun fault holds the command
+  through the periods whose samples are not sent and answers with the next one, whose time
+  shows the gap, as the batch simulator skips the controller's samples. A controller in lock-step
+  against this rig computes the batch simulator's commands bit for bit
+  (:func:`headmotion.sim.procedure.simulate_procedure`). The HELLO's seq says the mode
+  (:data:`~headmotion.runtime.protocol.LOCKSTEP`); a controller in the other mode gets an
+  answer but no pairing.
 
 Everything it reports goes to stdout as one JSON object per line (``"event"``: listening,
 paired, watchdog, retracted, summary).
@@ -26,6 +39,7 @@ paired, watchdog, retracted, summary).
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import math
@@ -74,6 +88,8 @@ class DeviceSim:
         Where the JSON event lines go.
     spin
         Poll the socket instead of sleeping in it (a busy core, answers within microseconds).
+    lockstep
+        Advance one period per command, with no clock and no watchdog (see the module notes).
     """
 
     def __init__(
@@ -87,10 +103,13 @@ class DeviceSim:
         seed: int | None = None,
         report: Callable[[dict[str, Any]], None] = print_json,
         spin: bool = False,
+        lockstep: bool = False,
     ) -> None:
         self.config = config
         self.spin = spin
-        self.rig = RigArrays.build(config, head_motion, fault_list, seed)
+        self.lockstep = lockstep
+        self.fresh_rig = RigArrays.build(config, head_motion, fault_list, seed)
+        self.rig = self._fresh()
         self.scratch = RigScratch.for_program(self.rig.plant_p, self.rig.head_p)
         self.noise_key = stream_key(self.rig.seed)
         self.key = key
@@ -123,7 +142,19 @@ class DeviceSim:
         self.trip_position = math.nan
         self.retracted = False
         self.start_ns = time.monotonic_ns()
+        self.sessions = 0
+        self.refused_pairings = 0
         self._warm_up()
+
+    def _fresh(self) -> RigArrays:
+        """A copy of the rig at rest, as built: what each session starts from."""
+        rig = self.fresh_rig
+        return dataclasses.replace(
+            rig,
+            plant_s=rig.plant_s.copy(),
+            cutter_s=rig.cutter_s.copy(),
+            fault_s=rig.fault_s.copy(),
+        )
 
     def _warm_up(self) -> None:
         """Compile (or load) the rig before listening, on copies: the first period is on time."""
@@ -212,9 +243,11 @@ class DeviceSim:
                 self.counts.count_status(status)
                 continue
             kind = int(self._fields[FIELD.kind])
-            if self.peer is None or (self.tripped and kind == wire.HELLO and address != self.peer):
+            if self.peer is None or (
+                kind == wire.HELLO and address != self.peer and self._may_pair_again()
+            ):
                 if kind == wire.HELLO:
-                    self._pair(address)
+                    self._pair(address, int(self._fields[FIELD.seq]))
                 else:
                     self.counts.unknown_peer += 1
                 continue
@@ -228,21 +261,66 @@ class DeviceSim:
             else:
                 self.counts.malformed += 1
 
-    def _pair(self, address: tuple[str, int]) -> None:
+    def _may_pair_again(self) -> bool:
+        """Whether a HELLO from a new controller may end the session: in lock-step always;
+        in real time once the watchdog has tripped, or when the paired controller never
+        enabled the drive and has been silent for ``runtime.silence_timeout_s``, after which
+        a runtime takes a silent device for gone (a start that failed must not keep the
+        device from the next)."""
+        if self.lockstep or self.tripped:
+            return True
+        silent_ns = time.monotonic_ns() - self.last_valid_ns
+        return not self.commanded and silent_ns > self.config.runtime.silence_timeout_s * 1e9
+
+    def _pair(self, address: tuple[str, int], session_flags: int) -> None:
+        if bool(session_flags & wire.LOCKSTEP) != self.lockstep:
+            # the controller runs in the other mode: it is told this one, and not paired
+            self.refused_pairings += 1
+            self.report(
+                {
+                    "event": "refused",
+                    "peer": f"{address[0]}:{address[1]}",
+                    "reason": "the controller is in real time and this device in lock-step"
+                    if self.lockstep
+                    else "the controller is in lock-step and this device in real time",
+                }
+            )
+            peer, self.peer = self.peer, address
+            self._answer_hello()
+            self.peer = peer
+            return
         self.peer = address
         self.tripped = False
         self.commanded = False
         self.retracted = False
         self.schedule_ns = 0
+        # a fresh session: the rig at rest and the clock from zero
+        self.rig = self._fresh()
+        self.scratch = RigScratch.for_program(self.rig.plant_p, self.rig.head_p)
+        self._out[:] = 0.0
+        self.k = 0
+        self.hold_until = -1
+        self.applied = self.command = 0.0
+        self.enable = False
+        self.cutter_target = self.config.cutter.in_tube_mm
+        self.last_seq = 0
+        self.start_ns = time.monotonic_ns()
+        self.sessions += 1
         self.last_valid_ns = time.monotonic_ns()
         self.report(
-            {"event": "paired", "peer": f"{address[0]}:{address[1]}", "t_s": self._now() * 1e-9}
+            {
+                "event": "paired",
+                "peer": f"{address[0]}:{address[1]}",
+                "t_s": self._now() * 1e-9,
+                "lockstep": self.lockstep,
+            }
         )
         self._answer_hello()
 
     def _answer_hello(self) -> None:
+        flags = wire.LOCKSTEP if self.lockstep else 0
         n = wire.encode(
-            self._tx, self._tx_words, wire.HELLO, 0, self._now(), self.period_ns, 0, 0, 0
+            self._tx, self._tx_words, wire.HELLO, flags, self._now(), self.period_ns, 0, 0, 0
         )
         self._send(int(n))
 
@@ -264,7 +342,31 @@ class DeviceSim:
         self.last_valid_ns = now
         self.commanded = self.commanded or self.enable  # armed once the drive is enabled
         self.last_seq = int(self._fields[FIELD.seq])
-        self._answer(now)
+        if self.lockstep:
+            self._answer_lockstep()
+        else:
+            self._answer(now)
+
+    def _answer_lockstep(self) -> None:
+        """Advance the rig one period with the command and answer with the next sample.
+
+        A sample an overrun fault holds back is not sent: the drive keeps the command through
+        it, and the answer is the first sample after the hold (its time shows the gap), as the
+        batch simulator runs the held periods without the controller.
+        """
+        while True:
+            if self.k >= self.hold_until:
+                late = int(
+                    fault_kinds.late_steps(
+                        self.rig.fault_p, self.k, self.config.simulation.control_period_s
+                    )
+                )
+                if late > 0:
+                    self.hold_until = self.k + late
+            self._period((self.command if self.enable else 0.0) if self.k > 0 else 0.0)
+            if self.k - 1 >= self.hold_until:
+                break
+        self._reply(self.last_seq, False)
 
     def _answer(self, now: int) -> None:
         """Advance the rig one period and answer with a sample.
@@ -395,6 +497,9 @@ class DeviceSim:
         watchdog_ns = round(self.config.runtime.watchdog_ms * 1e6)
         next_tick = time.monotonic_ns()
         while not self.stop.is_set() and (end is None or time.monotonic_ns() < end):
+            if self.lockstep:  # no clock: each command is answered as it comes
+                self._receive(time.monotonic_ns() + 50_000_000)
+                continue
             if self.tripped:  # on its own clock: precise sleeps, then whatever has come
                 self._wait(next_tick)
                 self._receive(0)
@@ -427,6 +532,9 @@ class DeviceSim:
             "retracted": self.retracted,
             "position_mm": float(self.rig.plant_s[kernel.STAGE_STATE + stage.X]),
             "send_errors": self.send_errors,
+            "sessions": self.sessions,
+            "refused_pairings": self.refused_pairings,
+            "lockstep": self.lockstep,
         }
         self.report(event)
         return event

@@ -14,6 +14,15 @@ On the data path the buffers are preallocated, the controller and the wire codec
 and the log is a copy into a ring; the garbage collector is frozen and disabled for the run,
 so the few short-lived objects CPython still makes per packet can never start a collection.
 The loop asks for SCHED_FIFO and mlockall, and reports what it got.
+
+**Lock-step** (``lockstep``): for development and for tests of the loop's logic on a machine
+that cannot keep 1 ms deadlines. The loop keeps no wall clock: it sends each command as soon as
+the controller has computed it, waits for its sample as long as ``runtime.answer_timeout_s``
+(a device that does not answer by then has gone), and counts time by the device's clock (its
+samples' times), so the duration, the 0.5 s after the procedure's end and the events' times are
+the device's. There is no synchronisation, no jitter, no overrun and no real-time request.
+Against ``headmotion device-sim --lockstep`` (or :class:`SimDevice`) the controller sees the
+batch simulator's samples from the first, and sends its commands bit for bit.
 """
 
 from __future__ import annotations
@@ -45,7 +54,8 @@ FIELD = wire.FIELD
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 SYNC_SAMPLES = 50
-"""Exchanges with the drive off before the controller starts (50 ms at 1 kHz)."""
+"""Exchanges with the drive off before the controller starts (50 ms at 1 kHz, more while the
+device does not answer half of them on time; at most ``runtime.answer_timeout_s``)."""
 
 
 @dataclass
@@ -87,7 +97,7 @@ def release_realtime() -> None:
 
 
 def percentiles_us(values_ns: NDArray[np.float64]) -> dict[str, float]:
-    """p50, p99 and max of ``values_ns``, in µs (NaN when empty)."""
+    """p50, p99 and max of ``values_ns``, in µs (NaN when empty: nothing was timed)."""
     if values_ns.size == 0:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
     p50, p99 = np.percentile(values_ns, [50.0, 99.0])
@@ -112,13 +122,18 @@ class RunResult:
     log_overflow: int = 0
     log_disk_full: bool = False
     commands: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    end_t_s: float = 0.0  # the last sample's time on the device's clock
 
     def summary(self) -> dict[str, Any]:
-        """The object ``headmotion run --json`` prints."""
+        """The object ``headmotion run --json`` prints (``null`` for what was not timed)."""
+
+        def timed(values: dict[str, float]) -> dict[str, float | None]:
+            return {k: (v if math.isfinite(v) else None) for k, v in values.items()}
+
         return {
             "samples": self.samples,
             "overruns": self.overruns,
-            "jitter_us": self.jitter_us,
+            "jitter_us": timed(self.jitter_us),
             "packets": {
                 key: self.packets[key]
                 for key in ("lost", "late", "duplicate", "bad_checksum", "rejected")
@@ -127,7 +142,7 @@ class RunResult:
             "success": self.success,
             "reason": self.reason,
             "missed": self.missed,
-            "compute_us": self.compute_us,
+            "compute_us": timed(self.compute_us),
             "events": self.events,
             "realtime": {
                 "scheduler": self.realtime.scheduler,
@@ -141,9 +156,9 @@ class RunResult:
 class Status:
     """The values a status line shows, refreshed by the loop without allocating."""
 
-    values: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6))
+    values: NDArray[np.float64] = field(default_factory=lambda: np.zeros(7))
     # 0 samples, 1 procedure state, 2 supervisor mode, 3 force (N), 4 worst lateness (µs),
-    # 5 lost packets
+    # 5 lost packets, 6 the last sample's time on the device's clock (s)
 
 
 class RequestSource:
@@ -195,6 +210,8 @@ def run_loop(
     on_sample: Callable[[NDArray[np.float64]], None] | None = None,
     realtime: bool = True,
     keep_commands: bool = False,
+    lockstep: bool = False,
+    stop: Callable[[], bool] | None = None,
 ) -> RunResult:
     """Run the device controller against ``device`` until the procedure has ended, the
     duration has passed, or the device has gone.
@@ -219,12 +236,23 @@ def run_loop(
         Ask for SCHED_FIFO and mlockall.
     keep_commands
         Keep every command sent (for checks against the simulator).
+    lockstep
+        Run in lock-step (see the module notes): no clock, no real-time request.
+    stop
+        Polled once a sample; when it returns True the run ends as when its duration is up
+        (a RETRACT first if the tube is in contact). ``headmotion run`` sets it on SIGINT and
+        SIGTERM.
     """
-    rt = request_realtime() if realtime else Realtime("not requested", "not requested")
+    if lockstep:
+        rt = Realtime("not requested (lock-step)", "not requested (lock-step)")
+    else:
+        rt = request_realtime() if realtime else Realtime("not requested", "not requested")
+    realtime = realtime and not lockstep
     ts = config.simulation.control_period_s
     period_ns = round(ts * 1e9)
     margin_ns = round(config.runtime.late_margin * period_ns)
     silence_ns = round(config.runtime.silence_timeout_s * 1e9)
+    answer_ns = round(config.runtime.answer_timeout_s * 1e9)
     longest = duration_s if duration_s is not None else config.procedure.timeout_s
     capacity = int(longest / ts) + round(config.runtime.end_timeout_s / ts) + 16
     intervals = np.zeros(capacity)
@@ -256,10 +284,16 @@ def run_loop(
             log.event(t_s, kind, state, alarm)
 
     # synchronise: SYNC_SAMPLES exchanges on the schedule with the drive off, so the first
-    # sample the controller sees comes on time, from a device already in step
+    # sample the controller sees comes on time, from a device already in step (in lock-step
+    # the first sample is the controller's: there is no schedule to be in step with)
+    # the device is in step once half of the last SYNC_SAMPLES exchanges were answered on
+    # time; a host that stalls at the start gets runtime.answer_timeout_s to get there
     start = time.monotonic_ns()
-    seq = answered = 0
-    for seq in range(1, SYNC_SAMPLES + 1):
+    give_up = start + answer_ns
+    seq = window = best = 0
+    on_time = np.zeros(SYNC_SAMPLES, dtype=np.bool_)
+    while not lockstep:
+        seq += 1
         deadline = start + seq * period_ns
         remaining = deadline - time.monotonic_ns()
         if remaining > 0:
@@ -268,13 +302,23 @@ def run_loop(
             start -= remaining
             deadline -= remaining
         device.write(seq, 0.0, config.cutter.in_tube_mm, False)
-        answered += device.read(deadline + round(0.9 * period_ns))
+        answered = device.read(deadline + round(0.9 * period_ns))
+        slot = seq % SYNC_SAMPLES
+        window += int(answered) - int(on_time[slot])
+        on_time[slot] = answered
+        best = max(best, window)
+        if seq >= SYNC_SAMPLES and window >= SYNC_SAMPLES // 2:
+            break
+        if time.monotonic_ns() >= give_up:
+            sys.setswitchinterval(switch)
+            gc.enable()
+            gc.unfreeze()
+            raise DeviceError(
+                f"the device answered at most {best} of {SYNC_SAMPLES} consecutive commands "
+                f"on time in {config.runtime.answer_timeout_s:g} s"
+            )
     device.counts = type(device.counts)()  # the counts start with the controller
-    if answered < SYNC_SAMPLES // 2:
-        sys.setswitchinterval(switch)
-        gc.enable()
-        gc.unfreeze()
-        raise DeviceError(f"the device answered {answered} of the first {SYNC_SAMPLES} commands")
+    first_ns = int(sample[FIELD.time_ns])
     previous = (-1, -1)
     previous_alarms = 0
     disk_alarm = False
@@ -325,7 +369,9 @@ def run_loop(
                     commands[samples - 1] = command if glue[GLUE.enable] != 0.0 else 0.0
             step, mode_now = int(ps[steps.STATE.step]), int(ss[sup.STATE.mode])
             alarms = int(ss[sup.STATE.alarms])
-            t_s = float(sample[FIELD.time_ns]) * 1e-9
+            # divided, not multiplied by 1e-9: the double nearest the time (2.368, not
+            # 2.3680000000000003), so the events print as the device's clock reads
+            t_s = float(sample[FIELD.time_ns]) / 1e9
             if (step, mode_now) != previous:
                 state = (
                     steps.STATE_NAMES[step] if mode_now == sup.ARMED else sup.MODE_NAMES[mode_now]
@@ -354,8 +400,10 @@ def run_loop(
                 values[3] = float(ss[sup.STATE.force])
                 values[4] = max(values[4], lateness * 1e-3)
                 values[5] = device.counts.lost
-            # how the run ends: the procedure is over, or the time is up
-            now = time.monotonic_ns()
+                values[6] = t_s
+            # how the run ends: the procedure is over, or the time is up (in lock-step, the
+            # time is the device's clock since the first sample)
+            now = start + int(sample[FIELD.time_ns]) - first_ns if lockstep else time.monotonic_ns()
             done = step in (steps.DONE, steps.FAILED) and (
                 mode_now != sup.RETRACT
                 or ss[sup.STATE.retract_reference] <= ss[sup.STATE.retract_target]
@@ -365,7 +413,7 @@ def run_loop(
                     end_ns = now + 500_000_000  # let the safe state settle, then stop
                 elif now >= end_ns:
                     break
-            if now >= stop_at and not ending:
+            if (now >= stop_at or (stop is not None and stop())) and not ending:
                 ending = True
                 end_ns = now + round(config.runtime.end_timeout_s * 1e9)
                 if steps.in_contact_step(step) or mode_now == sup.ARMED:
@@ -382,9 +430,19 @@ def run_loop(
                 break
             if ending and mode_now in (sup.HOLD, sup.DISABLE):
                 break
-            # sleep to the next absolute deadline, send the command, wait for its sample
             seq += 1
             deadline = start + seq * period_ns
+            if lockstep:  # send at once, wait for the sample as long as a device may take
+                wake = deadline
+                device.write(
+                    seq, command, float(glue[GLUE.cutter_target]), glue[GLUE.enable] != 0.0
+                )
+                fresh = device.read(time.monotonic_ns() + answer_ns)
+                if not fresh:
+                    note(t_s + ts, "device", "GONE", "no-answer")
+                    break
+                continue
+            # sleep to the next absolute deadline, send the command, wait for its sample
             remaining = deadline - time.monotonic_ns()
             if remaining > 0:
                 time.sleep(remaining * 1e-9)
@@ -444,6 +502,7 @@ def run_loop(
         log_overflow=log.overflow if log is not None else 0,
         log_disk_full=log.disk_full if log is not None else False,
         commands=commands[:samples] if keep_commands else np.zeros(0),
+        end_t_s=float(sample[FIELD.time_ns]) / 1e9,
     )
 
 
@@ -458,7 +517,7 @@ def fill_row(
 ) -> None:
     """One log row from the sample, the controller's state and the timing, in place."""
     ss, ps, glue = arrays.supervisor_s, arrays.procedure_s, arrays.glue
-    row[ROW.t_s] = sample[FIELD.time_ns] * 1e-9
+    row[ROW.t_s] = sample[FIELD.time_ns] / 1e9
     row[ROW.seq] = sample[FIELD.seq]
     row[ROW.position_mm] = sample[FIELD.a] if fresh else math.nan
     row[ROW.force_n] = sample[FIELD.b] if fresh else math.nan

@@ -13,7 +13,7 @@ Every packet is little-endian::
     20+n    32    only when a shared key is configured: HMAC-SHA256 of bytes 0 .. 20+n-1
 
     HELLO   (n = 8)   period_ns uint64: the sender's control period (the pairing request, and
-                      the device's answer)
+                      the device's answer); its seq holds the session flags
     SAMPLE  (n = 32)  position_mm float64, force_n float64, cutter_mm float64, flags uint32,
                       reserved uint32 (0)
     COMMAND (n = 24)  stage_v float64, cutter_target_mm float64, flags uint32, reserved uint32
@@ -22,6 +22,9 @@ Every packet is little-endian::
                    bit 3 watchdog tripped (the drive is retracting by itself),
                    bit 4 command missed (no command answered the previous sample in time)
     COMMAND flags: bit 0 drive enable
+    HELLO seq:     bit 0 lock-step (each COMMAND advances the device one period, no clock; both
+                   sides must agree: a device answers a HELLO with its own flags and pairs only
+                   with a controller in the same mode)
 
 A SAMPLE's time_ns is its sampling instant on the device's clock (for a simulated device, the
 nominal tick: k periods after the first), so consecutive samples differ by the control period
@@ -70,6 +73,8 @@ WATCHDOG_TRIPPED = 8
 COMMAND_MISSED = 16
 # COMMAND flags
 ENABLE = 1
+# HELLO seq (session flags)
+LOCKSTEP = 1
 
 # decoder status
 OK = 0
