@@ -1,4 +1,14 @@
-"""``kill -9`` of the runtime mid-procedure: the device retracts by itself, the logs hold."""
+"""``kill -9`` of the runtime with the tube in contact: the device retracts by itself, the logs
+hold; and the device's real-time watchdog against a controller that goes silent.
+
+The kill runs in lock-step (``run --lockstep`` against ``device-sim --lockstep``), so the run
+reaches the contact whatever the host's load; the device's watchdog is then the controller's
+silence for ``runtime.silence_timeout_s``, after which the rig retracts on its own clock. The
+real-time watchdog (``runtime.watchdog_ms``) has its own test, against a scripted controller.
+Every criterion holds on a loaded host: a watchdog trips no earlier than its time (how soon
+after is real-time behaviour, for ``benchmarks/runtime.py``), and the retract is judged in the
+rig's own periods, not in wall time.
+"""
 
 from __future__ import annotations
 
@@ -12,18 +22,24 @@ import time
 from pathlib import Path
 
 from headmotion.config import load_config
+from headmotion.runtime.device import UdpDevice
 from headmotion.runtime.logs import read_events, read_samples
 from tests.runtime.conftest import write_config
 
 IN_CONTACT = {"SETTLE", "MYRINGOTOMY", "INSERTION_DWELL", "INSERTION", "RELEASE"}
-# This test is about a crash, not the host's timing: the runtime's supervisor tolerates the
-# stalls of a shared machine here, so that the kill comes with the tube in contact.
-TOLERANT_TIMING = """
-[supervisor]
-max_overruns = 1000
-max_gap_s = 1.0
-max_missing_samples = 50
+SILENCE_S = 2.0  # lock-step: the runtime may stall this long before the device takes it for gone
+CRASH_CONFIG = f"""
+[runtime]
+silence_timeout_s = {SILENCE_S}
+answer_timeout_s = 30.0
 """
+WATCHDOG_MS = 300.0  # real time: the scripted controller's commands come well within it
+WATCHDOG_CONFIG = f"""
+[runtime]
+watchdog_ms = {WATCHDOG_MS}
+"""
+WAIT_S = 60.0  # the longest any step is waited for, however loaded the host
+START_S = 300.0  # the first run may compile the controller on a cold numba cache
 
 
 def events_so_far(log: Path) -> list[tuple]:
@@ -37,31 +53,24 @@ def events_so_far(log: Path) -> list[tuple]:
         return []
 
 
-def test_kill_9_mid_procedure(device_sim, tmp_path: Path) -> None:
-    config_file = write_config(tmp_path / "tolerant.toml", TOLERANT_TIMING)
-    runtime = load_config(path=config_file).runtime
+def test_kill_9_with_the_tube_in_contact(device_sim, tmp_path: Path) -> None:
+    config_file = write_config(tmp_path / "crash.toml", CRASH_CONFIG)
+    config = load_config(path=config_file)
+    runtime = config.runtime
     log = tmp_path / "run"
-    with device_sim() as sim:
+    with device_sim("--lockstep", "--config", str(config_file)) as sim:
         controller = subprocess.Popen(
             [
-                sys.executable,
-                "-m",
-                "headmotion",
-                "run",
-                "--device",
-                sim.url,
-                "--procedure",
-                "--config",
-                str(config_file),
-                "--log",
-                str(log),
-                "--json",
+                *(sys.executable, "-m", "headmotion", "run", "--lockstep", "--device", sim.url),
+                *("--hold-force", "--duration", "3600"),  # in contact until it is killed
+                *("--config", str(config_file), "--log", str(log), "--json"),
+                *("--no-telemetry", "--no-commands"),
             ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
         )
         try:
-            give_up = time.monotonic() + 120.0  # the first run may compile
+            give_up = time.monotonic() + START_S
             states: set[str] = set()
             while time.monotonic() < give_up and controller.poll() is None:
                 before = events_so_far(log)
@@ -70,7 +79,11 @@ def test_kill_9_mid_procedure(device_sim, tmp_path: Path) -> None:
                     break  # in contact, or stopped (then the assertion below says so)
                 time.sleep(0.02)
             assert controller.poll() is None, controller.stderr.read()  # type: ignore[union-attr]
-            assert states & IN_CONTACT, states  # the drive is engaged, the tube in contact
+            assert states & IN_CONTACT, before  # the drive is engaged, the tube in contact
+            # the time series has been flushed with the tube in contact
+            flush_by = time.monotonic() + WAIT_S
+            while time.monotonic() < flush_by and not read_events(log)[2]:
+                time.sleep(0.02)
             before = events_so_far(log)
             assert not any(event["event"] == "watchdog" for event in sim.events)
             os.kill(controller.pid, signal.SIGKILL)
@@ -78,15 +91,15 @@ def test_kill_9_mid_procedure(device_sim, tmp_path: Path) -> None:
         finally:
             if controller.poll() is None:
                 controller.kill()
-        trip = sim.wait_for("watchdog", 5.0)
-        retracted = sim.wait_for("retracted", 5.0)
+        trip = sim.wait_for("watchdog", WAIT_S)
+        retracted = sim.wait_for("retracted", WAIT_S)
         summary = sim.stop()
-    # the device's watchdog: it trips after watchdog_ms without a command (the device-sim is an
-    # ordinary process: allow one host hiccup), and backs the drive away by the retract distance
-    assert runtime.watchdog_ms <= trip["since_command_ms"] <= runtime.watchdog_ms + 30.0
+    # the device: silent controller, trip no earlier than the silence allowed, then the
+    # retract by its distance, at the stage's speed in the rig's periods
+    assert trip["since_command_ms"] >= SILENCE_S * 1e3
     assert retracted["position_mm"] <= trip["position_mm"] - runtime.watchdog_retract_mm
-    retract_speed = runtime.watchdog_retract_mm / (retracted["since_trip_ms"] * 1e-3)
-    assert retract_speed > 2.0  # mm/s: away at the stage's speed, not creeping
+    ts = config.simulation.control_period_s
+    assert runtime.watchdog_retract_mm / (retracted["periods_since_trip"] * ts) > 2.0  # mm/s
     assert summary["watchdog_tripped"] and summary["retracted"]
     # the event log is intact and holds everything committed before the kill
     with sqlite3.connect(log / "events.sqlite") as db:
@@ -116,8 +129,37 @@ def test_kill_9_mid_procedure(device_sim, tmp_path: Path) -> None:
         capture_output=True,
         text=True,
         check=True,
+        timeout=START_S,
     )
     report = json.loads(done.stdout)
     assert report["samples"] == len(recovered.rows) and not report["complete"]
     again = read_samples(out)
     assert again.complete and len(again.rows) == len(recovered.rows)
+
+
+def test_the_real_time_watchdog_retracts_a_silent_controllers_drive(
+    device_sim, tmp_path: Path
+) -> None:
+    """A controller enables the drive for a few commands and falls silent: the device trips no
+    earlier than ``runtime.watchdog_ms`` after the last, backs away by
+    ``runtime.watchdog_retract_mm`` on its own clock."""
+    config_file = write_config(tmp_path / "watchdog.toml", WATCHDOG_CONFIG)
+    config = load_config(path=config_file)
+    runtime = config.runtime
+    with device_sim("--config", str(config_file)) as sim:
+        link = UdpDevice(("127.0.0.1", sim.port), config.simulation.control_period_s)
+        link.open()
+        try:
+            for seq in range(5):  # enabled, 0 V: the stage stays where it is
+                link.write(seq, 0.0, config.cutter.in_tube_mm, True)
+                assert link.read(time.monotonic_ns() + round(WAIT_S * 1e9))
+            trip = sim.wait_for("watchdog", WAIT_S)  # and silence from here on
+            retracted = sim.wait_for("retracted", WAIT_S)
+        finally:
+            link.close()
+        summary = sim.stop()
+    assert trip["since_command_ms"] >= WATCHDOG_MS == runtime.watchdog_ms
+    assert retracted["position_mm"] <= trip["position_mm"] - runtime.watchdog_retract_mm
+    ts = config.simulation.control_period_s
+    assert runtime.watchdog_retract_mm / (retracted["periods_since_trip"] * ts) > 2.0  # mm/s
+    assert summary["watchdog_tripped"] and summary["retracted"]

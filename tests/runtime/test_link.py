@@ -1,7 +1,12 @@
 """The runtime against ``device-sim`` in its own process, over UDP on loopback.
 
-Bad packets are made by a proxy between the two that corrupts, truncates, repeats, reorders and
-delays the device's samples on a fixed schedule, so each count can be checked exactly.
+The tests of the link's logic run in lock-step (``run --lockstep``, ``device-sim --lockstep``):
+each command is answered whenever it comes, so the counts are exact on a loaded host. Bad
+packets are made by a proxy between the two that corrupts, truncates, repeats, replays and
+delays the device's samples on a fixed schedule by seq. How late and reordered answers are told
+apart in real time is checked against a scripted device, without any deadline deciding the
+outcome. One real-time run checks what holds however late the host is; the real-time figures
+(jitter, overruns, lost packets) are measured by ``benchmarks/runtime.py``, not asserted here.
 """
 
 from __future__ import annotations
@@ -26,35 +31,85 @@ from headmotion.runtime.device import UdpDevice
 from headmotion.runtime.loop import run_loop, warm_up
 from tests.runtime.conftest import write_config
 
-# A host stall of tens of ms must not trip the device's watchdog here: these tests are about
-# the packets (the watchdog has its own test).
-PATIENT_WATCHDOG = "[runtime]\nwatchdog_ms = 500\n"
+# A host stall of seconds must not end these runs: they are about the packets (the watchdog,
+# the sync and the supervisor's timing checks have their own tests).
+PATIENT = """
+[runtime]
+watchdog_ms = 10000
+answer_timeout_s = 30.0
+silence_timeout_s = 30.0
+
+[supervisor]
+max_overruns = 100000
+max_gap_s = 30.0
+max_missing_samples = 100000
+"""
 KEY = b"a shared key of 32 bytes, for me"
+WAIT_S = 30.0  # the longest any packet on loopback is waited for, however loaded the host
 
 
-def round_trip(url_port: int, config: Any, duration_s: float, key: bytes | None = None) -> Any:
-    link = UdpDevice(("127.0.0.1", url_port), config.simulation.control_period_s, key=key)
+def round_trip(
+    url_port: int, config: Any, duration_s: float, key: bytes | None = None, lockstep=True
+) -> Any:
+    link = UdpDevice(
+        ("127.0.0.1", url_port),
+        config.simulation.control_period_s,
+        key=key,
+        answer_timeout_s=config.runtime.answer_timeout_s,
+        lockstep=lockstep,
+    )
     link.open()
     try:
-        return run_loop(link, config, Mode.FORCE_DOB, True, duration_s, realtime=True)
+        return run_loop(
+            link,
+            config,
+            Mode.FORCE_DOB,
+            True,
+            duration_s,
+            realtime=not lockstep,
+            keep_commands=True,
+            lockstep=lockstep,
+        )
     finally:
         link.close()
 
 
-def test_ten_seconds_at_1_khz_lose_no_packets(device_sim, tmp_path: Path) -> None:
-    config_file = write_config(tmp_path / "runtime.toml", PATIENT_WATCHDOG)
+def test_ten_thousand_exchanges_in_lockstep_lose_no_packet(device_sim, tmp_path: Path) -> None:
+    config_file = write_config(tmp_path / "runtime.toml", PATIENT)
     config = load_config(path=config_file)
-    warm_up(config, Mode.FORCE_DOB)
-    with device_sim("--config", str(config_file)) as sim:
+    with device_sim("--lockstep", "--config", str(config_file)) as sim:
         result = round_trip(sim.port, config, 10.0)
         device = sim.stop()
+    packets = result.packets
+    assert result.samples >= 10_000 and result.missed == 0 and result.overruns == 0
+    assert packets["used"] == result.samples - 1  # every command answered once, in order
+    assert packets["lost"] == packets["late"] == packets["rejected"] == 0
+    # the device saw every command, none rejected, and moved one period for each
+    assert device["packets"]["used"] == device["periods"] == result.samples
+    assert device["packets"]["rejected"] == device["invalid_commands"] == 0
+    assert result.success, result.reason
+
+
+def test_a_real_time_run_accounts_for_every_sample(device_sim, tmp_path: Path) -> None:
+    """In real time, on whatever host: each period is one sample or one miss, every sample
+    used is an answer counted once, nothing on a clean link is rejected, and the timing
+    figures are well formed (their values are the benchmark's business)."""
+    config_file = write_config(tmp_path / "runtime.toml", PATIENT)
+    config = load_config(path=config_file)
+    warm_up(config, Mode.FORCE_DOB)
+    duration_s = 2.0
+    with device_sim("--config", str(config_file)) as sim:
+        result = round_trip(sim.port, config, duration_s, lockstep=False)
+        device = sim.stop()
     summary = result.summary()
-    assert summary["packets"]["lost"] == 0
-    assert summary["packets"]["bad_checksum"] == summary["packets"]["rejected"] == 0
-    # one sample or one miss per period; after a host stall the schedule restarts rather than
-    # catching up, so a stalled host runs fewer periods, never more
+    packets = result.packets
+    assert packets["used"] == result.samples - 1
+    assert packets["bad_checksum"] == packets["malformed"] == packets["duplicate"] == 0
+    # the schedule restarts after a stall rather than catching up: never more periods than
+    # the duration and the closing retract hold
+    ts = config.simulation.control_period_s
     periods = result.samples + result.missed
-    assert 5_000 <= periods <= 10_050, periods
+    assert 0 < periods <= (duration_s + config.runtime.end_timeout_s) / ts + 2
     jitter = summary["jitter_us"]
     assert set(jitter) == {"p50", "p99", "max"}
     assert all(math.isfinite(value) and value >= 0.0 for value in jitter.values())
@@ -62,16 +117,20 @@ def test_ten_seconds_at_1_khz_lose_no_packets(device_sim, tmp_path: Path) -> Non
     assert 0 <= summary["overruns"] <= periods
     compute = result.compute_us
     assert 0.0 < compute["p50"] <= compute["p99"] <= compute["max"]
-    # the device saw every command the runtime sent, none rejected
     assert device["packets"]["rejected"] == device["invalid_commands"] == 0
     assert device["packets"]["used"] >= result.samples
 
 
 class ChaosProxy:
-    """Forwards runtime <-> device, and spoils the device's samples on a schedule by seq."""
+    """Forwards runtime <-> device, and spoils the device's samples on a schedule by seq.
+
+    For a lock-step pair: each spoiled sample is followed by the good one (the runtime waits
+    for it), a repeated one comes twice, a replayed one is the previous sample sent again
+    before this one, and a delayed one comes 3 ms late.
+    """
 
     DELAY_S = 0.003
-    CHAOS_END = 3_000  # sequence numbers: the test runs 4 s at 1 kHz
+    CHAOS_START, CHAOS_END = 200, 3_000  # seqs: the runs last 4 s at 1 kHz
 
     def __init__(self, device_port: int, tag_size: int = 0) -> None:
         self.runtime_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -82,8 +141,8 @@ class ChaosProxy:
         self.port = self.runtime_side.getsockname()[1]
         self.runtime: tuple[str, int] | None = None
         self.tag_size = tag_size
-        self.made = {"bad_checksum": 0, "malformed": 0, "duplicate": 0, "late": 0, "bad_key": 0}
-        self.held: bytes | None = None
+        self.made = {"bad_checksum": 0, "malformed": 0, "duplicate": 0, "delayed": 0, "bad_key": 0}
+        self.previous: bytes | None = None
         self.stop = threading.Event()
         self.threads = [
             threading.Thread(target=self._upstream, daemon=True),
@@ -116,15 +175,10 @@ class ChaosProxy:
                 self._to_runtime(data)
                 continue
             seq = int.from_bytes(data[4:8], "little")
-            if self.held is not None:  # the reordered one goes after its successor
-                self._to_runtime(data)
-                self._to_runtime(self.held)
-                self.held = None
-                self.made["late"] += 1
-                continue
-            if seq < 200 or seq >= self.CHAOS_END:
-                # leave the pairing and synchronisation alone, and the run's last second:
-                # a packet mangled there may reach a runtime that has stopped reading
+            previous, self.previous = self.previous, data
+            if not self.CHAOS_START <= seq < self.CHAOS_END:
+                # leave the start alone, and the run's last second: a packet sent there may
+                # reach a runtime that has stopped reading
                 self._to_runtime(data)
             elif seq % 97 == 5:
                 spoiled = bytearray(data)
@@ -140,11 +194,13 @@ class ChaosProxy:
                 self._to_runtime(data)
                 self._to_runtime(data)
                 self.made["duplicate"] += 1
-            elif seq % 79 == 13:
-                self.held = data
+            elif seq % 79 == 13 and previous is not None:
+                self._to_runtime(previous)  # a replay of the sample before: already used
+                self._to_runtime(data)
+                self.made["duplicate"] += 1
             elif seq % 73 == 17:
                 threading.Timer(self.DELAY_S, self._to_runtime, (data,)).start()
-                self.made["late"] += 1
+                self.made["delayed"] += 1
             elif self.tag_size and seq % 71 == 19:
                 spoiled = bytearray(data)
                 spoiled[-1] ^= 0x01  # the tag, not the CRC: only the key can tell
@@ -164,39 +220,88 @@ class ChaosProxy:
 
 @pytest.mark.parametrize("keyed", [False, True], ids=["plain", "keyed"])
 def test_bad_packets_are_dropped_and_counted(device_sim, tmp_path: Path, keyed: bool) -> None:
-    config_file = write_config(tmp_path / "runtime.toml", PATIENT_WATCHDOG)
+    """Every spoiled, repeated or replayed sample is counted as what it is and never reaches
+    the controller: its commands equal those of a clean run against the same device."""
+    config_file = write_config(tmp_path / "runtime.toml", PATIENT)
     config = load_config(path=config_file)
     key_args: list[str] = []
     if keyed:
         (tmp_path / "key").write_bytes(KEY)
         key_args = ["--key-file", str(tmp_path / "key")]
-    warm_up(config, Mode.FORCE_DOB)
-    with device_sim("--config", str(config_file), *key_args) as sim:
+    key = KEY if keyed else None
+    with device_sim("--lockstep", "--config", str(config_file), *key_args) as sim:
+        clean = round_trip(sim.port, config, 4.0, key)
         proxy = ChaosProxy(sim.port, wire.TAG_SIZE if keyed else 0)
         try:
-            started = time.monotonic()
-            result = round_trip(proxy.port, config, 4.0, KEY if keyed else None)
-            elapsed = time.monotonic() - started
+            result = round_trip(proxy.port, config, 4.0, key)
         finally:
             proxy.close()
         device = sim.stop()
     counts = result.packets
     made = proxy.made
-    assert made["bad_checksum"] > 0 and made["duplicate"] > 0 and made["late"] > 2
+    assert made["bad_checksum"] > 0 and made["duplicate"] > 0 and made["delayed"] > 2
     assert counts["bad_checksum"] == made["bad_checksum"]
     assert counts["malformed"] == made["malformed"]
-    assert counts["bad_key"] == made["bad_key"]
+    assert counts["bad_key"] == made["bad_key"] and (made["bad_key"] > 0) == keyed
     assert counts["duplicate"] == made["duplicate"]
-    assert counts["late"] >= made["late"]  # the host may add its own
-    assert counts["lost"] == 0  # every late one was recognised as late, not lost
-    # the loop kept going: one sample or one miss per period, and no more
-    assert 2_000 <= result.samples + result.missed <= 4_050
-    assert elapsed < 4.0 + config.runtime.end_timeout_s + 1.0
-    assert device["packets"]["rejected"] == 0
+    assert counts["lost"] == counts["late"] == 0  # in lock-step a delayed answer is awaited
+    assert counts["used"] == result.samples - 1
+    np.testing.assert_array_equal(result.commands, clean.commands)
+    assert device["packets"]["rejected"] == 0 and device["sessions"] == 2
+
+
+def test_late_and_repeated_answers_are_told_apart() -> None:
+    """A scripted device answers command 5 only after command 6 (a reordering), answers 8
+    twice, and answers 9 before its time runs out: the runtime counts 5 late (not lost, not
+    used), the second 8 a duplicate, and uses every other answer. What the device sends is
+    decided by the commands it got, never by a clock, so the counts hold on any host."""
+    device = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    device.bind(("127.0.0.1", 0))
+    device.settimeout(WAIT_S)
+    link = UdpDevice(("127.0.0.1", device.getsockname()[1]), 0.001, answer_timeout_s=WAIT_S)
+    buf, words = wire.packet_buffer()
+
+    def sample(seq: int) -> bytes:
+        n = wire.encode(buf, words, wire.SAMPLE, seq, seq * 1_000_000, 0.1, 0.04, 0.0, 3)
+        return buf[:n].tobytes()
+
+    def serve() -> None:
+        data, peer = device.recvfrom(256)  # the HELLO
+        n = wire.encode(buf, words, wire.HELLO, 0, 0, 1_000_000.0, 0.0, 0.0, 0)
+        device.sendto(buf[:n].tobytes(), peer)
+        for _ in range(10):
+            data, peer = device.recvfrom(256)
+            seq = int.from_bytes(data[4:8], "little")
+            if seq == 5:
+                continue  # held back
+            device.sendto(sample(seq), peer)
+            if seq == 6:
+                device.sendto(sample(5), peer)  # after its successor
+            if seq == 8:
+                device.sendto(sample(8), peer)  # again
+
+    server = threading.Thread(target=serve, daemon=True)
+    server.start()
+    link.open()
+    got = []
+    try:
+        for seq in range(1, 11):
+            link.write(seq, 0.0, 0.0, False)
+            # wait as long as it takes for an answer that was sent; for 5, which is not sent
+            # until command 6, the wait runs out whatever its length
+            wait_s = 0.05 if seq == 5 else WAIT_S
+            got.append(link.read(time.monotonic_ns() + round(wait_s * 1e9)))
+    finally:
+        server.join(timeout=WAIT_S)
+        link.close()
+        device.close()
+    assert got == [True] * 4 + [False] + [True] * 5
+    assert link.counts.used == 9 and link.counts.late == 1 and link.counts.lost == 0
+    assert link.counts.duplicate == 1
 
 
 def test_device_ignores_other_peers_and_bad_commands(device_sim, tmp_path: Path) -> None:
-    config_file = write_config(tmp_path / "runtime.toml", PATIENT_WATCHDOG)
+    config_file = write_config(tmp_path / "runtime.toml", PATIENT)
     config = load_config(path=config_file)
     warm_up(config, Mode.FORCE_DOB)
     buf, words = wire.packet_buffer()
@@ -215,14 +320,18 @@ def test_device_ignores_other_peers_and_bad_commands(device_sim, tmp_path: Path)
         for stage_v in (1e9, math.nan):
             n = wire.encode(buf, words, wire.COMMAND, 1, 0, stage_v, 0.0, 0.0, wire.ENABLE)
             link._socket.send(buf[:n].tobytes())  # type: ignore[union-attr]
-        time.sleep(0.05)
-        assert not link.read(time.monotonic_ns() + 50_000_000)  # no sample answers them
+        # then a valid command with the drive off: the device takes its datagrams in order,
+        # so once this one is answered every one before it has been judged
+        link.write(2, 0.0, config.cutter.in_tube_mm, False)
+        assert link.read(time.monotonic_ns() + round(WAIT_S * 1e9))
+        assert link.sample[wire.FIELD.seq] == 2
+        assert link.counts.duplicate == 0 and link.counts.used == 1  # nothing answered before
         link.close()
         intruder.close()
         device = sim.stop()
     assert device["packets"]["unknown_peer"] == 3
     assert device["invalid_commands"] == 2
-    assert device["periods"] == 0  # nothing moved the rig
+    assert device["periods"] == 1  # only the valid command moved the rig
 
 
 @settings(
@@ -251,7 +360,7 @@ def device_sim_for_fuzz(tmp_path_factory) -> Any:
     # still alive and answering: a valid HELLO pairs
     buf, words = wire.packet_buffer()
     n = wire.encode(buf, words, wire.HELLO, 0, 0, 1e6, 0.0, 0.0, 0)
-    sender.settimeout(2.0)
+    sender.settimeout(WAIT_S)  # it has every fuzzed datagram to get through first
     sender.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
     answer = sender.recv(256)
     assert answer[:2] == b"HM" and answer[3] == wire.HELLO
@@ -269,8 +378,8 @@ def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
     answers are late (they came), not lost, and none is counted twice."""
     device = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     device.bind(("127.0.0.1", 0))
-    device.settimeout(2.0)
-    link = UdpDevice(("127.0.0.1", device.getsockname()[1]), 0.001, answer_timeout_s=2.0)
+    device.settimeout(WAIT_S)
+    link = UdpDevice(("127.0.0.1", device.getsockname()[1]), 0.001, answer_timeout_s=WAIT_S)
     buf, words = wire.packet_buffer()
     held: list[tuple[int, Any]] = []
 
@@ -297,11 +406,11 @@ def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
         for seq in range(1, 201):
             link.write(seq, 0.0, 0.0, False)
             link.read(time.monotonic_ns() + 1_000_000)
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + WAIT_S
         while link.counts.lost and time.monotonic() < deadline:  # the last burst
             link.read(time.monotonic_ns() + 1_000_000)
     finally:
-        server.join(timeout=5.0)
+        server.join(timeout=WAIT_S)
         link.close()
         device.close()
     assert link.counts.duplicate == 0

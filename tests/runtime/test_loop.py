@@ -1,4 +1,9 @@
-"""The real-time loop: the same commands as the batch simulator, requests, a full disk."""
+"""The real-time loop: the same commands as the batch simulator, requests, a full disk.
+
+The tests of the loop's logic run it in lock-step (``lockstep=True``): no sleeping to deadlines
+and time counted by the device's clock, so they hold on a loaded host. The one that checks the
+real-time schedule's handling of a silent device asserts counts of samples, not times.
+"""
 
 from __future__ import annotations
 
@@ -18,7 +23,8 @@ from headmotion.sim.procedure import simulate_procedure
 
 
 def test_commands_equal_the_batch_simulator_on_recorded_inputs() -> None:
-    """The simulator's sensor readings, replayed through the loop, give its commands exactly."""
+    """The simulator's sensor readings, replayed through the loop in lock-step, give its
+    commands exactly, and the loop ends on the simulator's last step."""
     config = load_config()
     motion = parse_head_motion(config.procedure.head_motion)
     batch = simulate_procedure(config, Mode.FORCE_DOB, motion, record=True)
@@ -32,12 +38,11 @@ def test_commands_equal_the_batch_simulator_on_recorded_inputs() -> None:
         np.nan_to_num(force),
         np.isfinite(force).astype(float),
         batch.column("cutter_mm")[:n],
-        lead=SYNC_SAMPLES,
     )
-    result = run_loop(device, config, Mode.FORCE_DOB, False, None, realtime=False)
-    # the loop stops 0.5 s after DONE by its clock, the simulator after its settling steps
+    result = run_loop(device, config, Mode.FORCE_DOB, False, None, lockstep=True)
+    # both stop 0.5 s of device time after DONE
     m = result.samples
-    assert n - 50 <= m <= n
+    assert m == n
     assert result.final_state == "DONE" and result.success
     sent = m - 1  # the last sample's command is not sent: the run has ended
     np.testing.assert_array_equal(device.commands[:sent], batch.column("u_v")[:sent])
@@ -47,7 +52,7 @@ def test_commands_equal_the_batch_simulator_on_recorded_inputs() -> None:
 def test_hold_force_against_the_in_process_rig() -> None:
     config = load_config()
     device = SimDevice(config, parse_head_motion(config.procedure.head_motion))
-    result = run_loop(device, config, Mode.FORCE_DOB, True, 4.5, realtime=False)
+    result = run_loop(device, config, Mode.FORCE_DOB, True, 4.5, lockstep=True)
     assert result.success, result.reason
     assert result.reason == "held the contact force to the end"
     states = [event["state"] for event in result.events if event["kind"] == "state"]
@@ -76,7 +81,7 @@ def test_operator_requests_reach_the_supervisor() -> None:
         2.5,
         requests=requests,
         on_sample=on_sample,
-        realtime=False,
+        lockstep=True,
     )
     assert "HOLD" in [event["state"] for event in result.events]
     assert not result.success  # held by the operator, so not held to the end
@@ -94,7 +99,7 @@ def test_full_disk_raises_an_alarm_and_the_events_reach_the_reserve(tmp_path: Pa
         disk_budget_bytes=200_000,  # a few hundred samples, then ENOSPC
     )
     device = SimDevice(config, parse_head_motion(config.procedure.head_motion))
-    result = run_loop(device, config, Mode.FORCE_DOB, False, None, log=log, realtime=False)
+    result = run_loop(device, config, Mode.FORCE_DOB, False, None, log=log, lockstep=True)
     log.close()
     assert result.log_disk_full
     assert result.success, result.reason  # the procedure itself is not stopped by the log
@@ -136,3 +141,26 @@ def test_a_device_that_falls_silent_is_lost_within_the_missing_budget() -> None:
     first_disabled = modes.index(sup.DISABLE)
     assert first_disabled - n + 1 == config.supervisor.max_missing_samples + 1
     assert math.isfinite(result.jitter_us["p99"])
+
+
+def test_a_stop_request_ends_the_run_as_its_duration_would() -> None:
+    """``stop`` (SIGINT or SIGTERM in ``headmotion run``) with the tube in contact: a RETRACT,
+    then the run ends, long before its duration."""
+    config = load_config()
+    device = SimDevice(config, parse_head_motion(config.procedure.head_motion))
+    seen: list[float] = []
+    result = run_loop(
+        device,
+        config,
+        Mode.FORCE_DOB,
+        True,
+        60.0,
+        on_sample=lambda row: seen.append(row[ROW.procedure_state]),
+        lockstep=True,
+        stop=lambda: len(seen) > 3000,  # in SETTLE, holding the force
+    )
+    states = [event["state"] for event in result.events if event["kind"] == "state"]
+    assert "SETTLE" in states and states[-1] == "RETRACT"
+    assert result.final_state == "RETRACT"
+    ts = config.simulation.control_period_s
+    assert 3000 < result.samples < 3000 + config.runtime.end_timeout_s / ts + 2

@@ -25,16 +25,18 @@ is answered with the next SAMPLE.
   their start) and a fresh clock, so one session never inherits another's position or time.
 * **Lock-step** (``lockstep``): for development without real-time guarantees, every valid
   COMMAND advances the rig exactly one period and is answered, however long it took to come;
-  there is no clock, so no watchdog and no missed periods. An overrun fault holds the command
-  through the periods whose samples are not sent and answers with the next one, whose time
-  shows the gap, as the batch simulator skips the controller's samples. A controller in lock-step
-  against this rig computes the batch simulator's commands bit for bit
+  the rig's time stands still between commands, so no period is missed. An overrun fault holds
+  the command through the periods whose samples are not sent and answers with the next one,
+  whose time shows the gap, as the batch simulator skips the controller's samples. The watchdog
+  waits for ``runtime.silence_timeout_s`` (a slow controller only slows the rig); a controller
+  silent that long has gone, and the drive retracts on the rig's own clock as in real time. A
+  controller in lock-step against this rig computes the batch simulator's commands bit for bit
   (:func:`headmotion.sim.procedure.simulate_procedure`). The HELLO's seq says the mode
   (:data:`~headmotion.runtime.protocol.LOCKSTEP`); a controller in the other mode gets an
   answer but no pairing.
 
 Everything it reports goes to stdout as one JSON object per line (``"event"``: listening,
-paired, watchdog, retracted, summary).
+paired, refused, watchdog, retracted, summary).
 """
 
 from __future__ import annotations
@@ -140,6 +142,7 @@ class DeviceSim:
         self.hold_until = -1
         self.k = 0
         self.trip_position = math.nan
+        self.trip_k = 0
         self.retracted = False
         self.start_ns = time.monotonic_ns()
         self.sessions = 0
@@ -260,6 +263,15 @@ class DeviceSim:
                 self._take_command()
             else:
                 self.counts.malformed += 1
+
+    @property
+    def watchdog_ns(self) -> int:
+        """How long the controller may be silent once the drive is enabled: in real time
+        ``runtime.watchdog_ms``; in lock-step, where a slow controller only slows the rig,
+        ``runtime.silence_timeout_s``."""
+        if self.lockstep:
+            return round(self.config.runtime.silence_timeout_s * 1e9)
+        return round(self.config.runtime.watchdog_ms * 1e6)
 
     def _may_pair_again(self) -> bool:
         """Whether a HELLO from a new controller may end the session: in lock-step always;
@@ -399,11 +411,12 @@ class DeviceSim:
 
     def _drive(self, position: float, now_ns: int) -> float:
         """The command applied this period: the controller's, or the watchdog's retract."""
-        watchdog_ns = self.config.runtime.watchdog_ms * 1e6
+        watchdog_ns = self.watchdog_ns
         armed = self.commanded and not self.tripped
         if armed and now_ns - self.last_valid_ns > watchdog_ns:
             self.tripped = True
             self.trip_position = position
+            self.trip_k = self.k
             self.report(
                 {
                     "event": "watchdog",
@@ -423,6 +436,7 @@ class DeviceSim:
                     "event": "retracted",
                     "t_s": self._now() * 1e-9,
                     "since_trip_ms": (now_ns - self.last_valid_ns) * 1e-6,
+                    "periods_since_trip": self.k - self.trip_k,  # on the rig's own clock
                     "position_mm": position,
                 }
             )
@@ -494,11 +508,20 @@ class DeviceSim:
     def _serve(self, duration_s: float | None) -> dict[str, Any]:
         self.report({"event": "listening", "port": self.port})
         end = None if duration_s is None else time.monotonic_ns() + round(duration_s * 1e9)
-        watchdog_ns = round(self.config.runtime.watchdog_ms * 1e6)
+        watchdog_ns = self.watchdog_ns
         next_tick = time.monotonic_ns()
         while not self.stop.is_set() and (end is None or time.monotonic_ns() < end):
-            if self.lockstep:  # no clock: each command is answered as it comes
-                self._receive(time.monotonic_ns() + 50_000_000)
+            if self.lockstep and not self.tripped:
+                # no clock: each command is answered as it comes; a controller silent for the
+                # watchdog's time has gone, and the rig retracts on its own clock
+                wake = time.monotonic_ns() + 50_000_000
+                if self.commanded:
+                    wake = min(wake, self.last_valid_ns + watchdog_ns + 1)
+                self._receive(wake)
+                now = time.monotonic_ns()
+                if self.commanded and now - self.last_valid_ns > watchdog_ns:
+                    self._drive(float(self.rig.plant_s[kernel.STAGE_STATE + stage.X]), now)
+                    next_tick = now
                 continue
             if self.tripped:  # on its own clock: precise sleeps, then whatever has come
                 self._wait(next_tick)
