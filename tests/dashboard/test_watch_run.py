@@ -1,13 +1,17 @@
-"""The Monitor tab against a real run: ``device-sim`` and ``run --hold-force`` on loopback, the
-dashboard attached to the run's telemetry; Abort sends RETRACT and the run's event log has it.
+"""The Monitor tab against a real run: ``device-sim --lockstep`` and ``run --lockstep
+--hold-force`` on loopback, the dashboard attached to the run's telemetry; Abort sends RETRACT
+and the run's event log has it; SIGINT then ends the run as its duration would.
 
-Every wait is bounded. The run gets a config that tolerates the timing of a shared 2-core
-machine (as tests/runtime/test_crash.py does), so the test is about the dashboard.
+Every wait is bounded. The run is in lock-step, so it neither depends on the host keeping 1 ms
+deadlines nor ends early when a shared 2-core machine runs Chromium beside it: the test is about
+the dashboard. Its duration is the device's time, far longer than the test needs; the test ends
+it with SIGINT.
 """
 
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -18,24 +22,16 @@ from headmotion.runtime.logs import read_events
 from tests.dashboard.conftest import UPDATE_TIMEOUT_MS, free_tcp_port
 from tests.runtime.conftest import DeviceSimProcess, write_config
 
-# tolerant of the stalls of a shared 2-core machine running Chromium beside the loop: up to
-# half a second without samples before the supervisor calls the sensors lost, and a force
-# that moved on during a stall is not taken for a sensor fault (an outlier or a step)
-TOLERANT_TIMING = """
-[supervisor]
-max_overruns = 1000
-max_gap_s = 1.0
-max_missing_samples = 500
-innovation_sigmas = 100.0
-innovation_floor_n = 0.1
-
+# lock-step: the device waits this long for a command before it takes the run for gone
+PATIENT = """
 [runtime]
-watchdog_ms = 500
-silence_timeout_s = 2.0
+silence_timeout_s = 30.0
+answer_timeout_s = 30.0
 """
-DURATION_S = 10.0
-RUN_START_TIMEOUT_S = 180.0  # the first run may compile the controller
-START_ATTEMPTS = 2
+DURATION_S = 3600.0  # of the device's time: the test ends the run first, with SIGINT
+RUN_START_TIMEOUT_S = 300.0  # the first run may compile the controller on a cold cache
+WAIT_S = 60.0  # for the dashboard to show what the run did (the benchmark measures how fast)
+END_TIMEOUT_S = 120.0  # for the run to end after SIGINT (a few s of device time to retract)
 
 
 def live(page: Any) -> dict[str, str]:
@@ -72,7 +68,7 @@ def run_command(sim: DeviceSimProcess, config: Path, log: Path, telemetry_port: 
         str(DURATION_S),
         "--log",
         str(log),
-        "--no-realtime",
+        "--lockstep",
         "--config",
         str(config),
         "--telemetry",
@@ -87,45 +83,30 @@ def test_watch_a_run_and_abort_it(
     page, telemetry_port: int, tmp_path: Path, artifacts: Path, command_outputs
 ) -> None:
     command_outputs.wait()  # the other tests' commands are done: the run has the cores
-    config = write_config(tmp_path / "tolerant.toml", TOLERANT_TIMING)
+    config = write_config(tmp_path / "patient.toml", PATIENT)
     page.locator(".bk-tab", has_text="Monitor").click()
+    log = tmp_path / "run"
     sim: DeviceSimProcess | None = None
     run: subprocess.Popen[str] | None = None
     try:
-        for attempt in range(1, START_ATTEMPTS + 1):
-            log = tmp_path / f"run-{attempt}"
-            sim = DeviceSimProcess(
-                ["--duration", str(DURATION_S + RUN_START_TIMEOUT_S), "--config", str(config)]
-            )
-            run = subprocess.Popen(
-                run_command(sim, config, log, telemetry_port),
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-            )
-            # the dashboard was started with --attach to this port before the run existed
-            try:
-                first = wait_live(
-                    page, lambda v: "t (device)" in v, RUN_START_TIMEOUT_S, "telemetry", run
-                )
-                break
-            except AssertionError as exc:
-                # a loaded host can make the run miss the 50 exchanges that get it in step;
-                # that is the runtime refusing to start (exit 2), not the dashboard: once more
-                in_step = "of the first 50 commands" not in str(exc)
-                sim.stop()
-                if in_step or attempt == START_ATTEMPTS:
-                    raise
-        assert run is not None and sim is not None
+        sim = DeviceSimProcess(["--lockstep", "--config", str(config)])
+        run = subprocess.Popen(
+            run_command(sim, config, log, telemetry_port),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        # the dashboard was started with --attach to this port before the run existed
+        first = wait_live(page, lambda v: "t (device)" in v, RUN_START_TIMEOUT_S, "telemetry", run)
         touched = wait_live(
-            page, lambda v: v["procedure"] == "SETTLE", 30.0, "the touch (state SETTLE)", run
+            page, lambda v: v["procedure"] == "SETTLE", WAIT_S, "the touch (state SETTLE)", run
         )
         later = wait_live(
             page,
             lambda v: (
                 v["t (device)"] != touched["t (device)"] and v["force F"] != touched["force F"]
             ),
-            10.0,
+            WAIT_S,
             "live values changing",
         )
         assert later["supervisor"] == "ARMED" and first["t (device)"] != later["t (device)"]
@@ -141,10 +122,11 @@ def test_watch_a_run_and_abort_it(
         page.locator(".hm-abort button").first.click()
         page.wait_for_selector(".hm-reply", state="visible", timeout=UPDATE_TIMEOUT_MS)
         assert "RETRACT sent" in page.locator(".hm-reply div").first.inner_text()
-        retracting = wait_live(page, lambda v: v["supervisor"] == "RETRACT", 10.0, "RETRACT")
+        retracting = wait_live(page, lambda v: v["supervisor"] == "RETRACT", WAIT_S, "RETRACT")
         assert "operator" in retracting["alarms seen"]
         page.screenshot(path=artifacts / "dashboard-monitor-abort.png", full_page=False)
-        out, err = run.communicate(timeout=DURATION_S + 30.0)
+        run.send_signal(signal.SIGINT)  # the end of the run, as its duration would end it
+        out, err = run.communicate(timeout=END_TIMEOUT_S)
     finally:
         if run is not None and run.poll() is None:
             run.kill()
