@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import sys
 from pathlib import Path
 
 KEEP = 4
@@ -46,8 +47,6 @@ def configure() -> Path | None:
     Returns the directory, or ``None`` when it cannot be created (numba then uses its own
     default locations).
     """
-    import numba
-
     directory = cache_base() / f"numba-{source_digest(Path(__file__).parent)}"
     try:
         directory.mkdir(parents=True, exist_ok=True)
@@ -55,7 +54,13 @@ def configure() -> Path | None:
         probe.touch()
     except OSError:
         return None
-    numba.config.CACHE_DIR = str(directory)  # type: ignore[attr-defined]
+    if "numba" in sys.modules:
+        sys.modules["numba"].config.CACHE_DIR = str(directory)
+    else:
+        # numba reads it when first imported (importing it here would cost 0.4 s at start);
+        # the base goes to the environment too, so that subprocesses find the same directory
+        os.environ["NUMBA_CACHE_DIR"] = str(directory)
+        os.environ["HEADMOTION_CACHE_DIR"] = str(directory.parent)
     _prune(directory)
     return directory
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -102,11 +103,45 @@ def test_q_filter_fragment_loads_and_passes(tmp_path: Path, small_config: Path, 
     assert result["remark1"]["pass"] and result["remark2"]["pass"]
 
 
-def test_tune_pid_reproduces_published_gains(capsys) -> None:
+def test_tune_pid_redirected_is_toml_that_loads(tmp_path: Path, capsys) -> None:
+    """``design tune-pid > pid.toml`` (stdout not a terminal): the fragment alone, valid TOML,
+    with the published gains in its comments and the weights exactly as given."""
     code, stdout, _ = run(["design", "tune-pid"], capsys)
     assert code == 0
-    assert "Kpm = 40.5069 V/mm, Kim = 160.0000 V/(mm s), Kdm = 0.0994 V s/mm" in stdout
-    assert re.search(r"lqr_state_weights = \[25600, 1529, 0\.019073\]", stdout)
+    assert tomllib.loads(stdout)["motion_controller"] == {
+        "lqr_state_weights": [25600.0, 1529.0, 0.019073],
+        "lqr_input_weight": 1.0,
+    }
+    assert "# Kpm = 40.5069 V/mm, Kim = 160 V/(mm s), Kdm = 0.0993993 V s/mm" in stdout
+    path = tmp_path / "pid.toml"
+    path.write_text(stdout)
+    assert load_config(path=path).motion_controller.lqr_state_weights == [25600, 1529, 0.019073]
+
+
+def test_tune_pid_on_a_terminal_prints_a_table(monkeypatch, capsys) -> None:
+    monkeypatch.setattr("headmotion.cli.design.stdout_is_terminal", lambda: True)
+    code, stdout, _ = run(["design", "tune-pid"], capsys)
+    assert code == 0
+    assert re.search(r"Kpm\s*│\s*40\.5069\s*│\s*V/mm", stdout)
+    assert "[motion_controller]" in stdout  # and the fragment to copy
+    with pytest.raises(tomllib.TOMLDecodeError):
+        tomllib.loads(stdout)
+
+
+def test_tune_pid_out_writes_the_fragment(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "pid.toml"
+    code, stdout, _ = run(["design", "tune-pid", "--r", "2", "--out", str(path)], capsys)
+    assert code == 0
+    assert f"Wrote the config fragment to {path}" in stdout
+    assert load_config(path=path).motion_controller.lqr_input_weight == 2.0
+
+
+def test_q_filter_redirected_is_toml(small_config: Path, tmp_path: Path, capsys) -> None:
+    code, stdout, _ = run(
+        ["design", "q-filter", "--disturbance-bandwidth", "0.1", "--out", str(tmp_path)], capsys
+    )
+    assert code == 0
+    assert tomllib.loads(stdout)["dob"]["disturbance_bandwidth_hz"] == 0.1
 
 
 def test_tune_pid_with_weights(tmp_path: Path, capsys) -> None:

@@ -241,3 +241,39 @@ def test_another_sweep_in_the_same_directory_is_refused(tmp_path: Path, capsys) 
     assert_user_error(
         ["sweep", str(again), "--out", str(out)], capsys, "pass --resume to finish it"
     )
+
+
+def test_the_worst_cases_table_keeps_every_name_at_80_columns() -> None:
+    """Swept parameters with long dotted names, at 80 columns: every header and every value
+    is there whole (folded if need be), nothing ends in an ellipsis."""
+    import importlib
+
+    from headmotion.cli.sweep import _worst_table
+    from tests.cli.test_app import _column
+
+    app_module = importlib.import_module("headmotion.cli.app")
+    swept = ["head.frequency_hz", "membrane.stiffness_ratio", "compensators.engage_s"]
+    worst = [
+        {
+            "scenario": 1000 + i,
+            "seed": 123456789 + i,
+            "head.frequency_hz": 0.3,
+            "membrane.stiffness_ratio": 2.5,
+            "compensators.engage_s": 0.75,
+            "rms_force_error_n": 0.0123,
+            "success": False,
+        }
+        for i in range(3)
+    ]
+    table = _worst_table({"worst": worst, "worst_by": "rms_force_error_n"}, swept)
+    assert table is not None
+    console = app_module.ResultConsole(width=80, record=True, color_system=None)
+    console.print(table)
+    text = console.export_text()
+    lines = text.splitlines()
+    assert "…" not in text and all(len(line) <= 80 for line in lines)
+    body = lines[lines.index(next(line for line in lines if line.startswith("┡"))) :]
+    head = lines[: len(lines) - len(body)]
+    for index, name in enumerate(["scenario", "seed", *swept, "rms_force_error_n", "success"]):
+        assert _column(head, index) == name
+    assert _column(body, 1) == "".join(str(123456789 + i) for i in range(3))

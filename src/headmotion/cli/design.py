@@ -18,6 +18,7 @@ from headmotion.cli.app import (
     positive_number,
     progress_bar,
     stdout_console,
+    stdout_is_terminal,
 )
 from headmotion.config import Config, load_config
 from headmotion.errors import UserError
@@ -169,7 +170,8 @@ def design(
 @design_app.command("q-filter")
 def q_filter(
     disturbance_bandwidth: Annotated[
-        str, typer.Option("--disturbance-bandwidth", help="Head-motion bandwidth in Hz.")
+        str,
+        typer.Option("--disturbance-bandwidth", help="Head-motion bandwidth in Hz.", metavar="HZ"),
     ],
     preset: PresetOption = None,
     config: ConfigOption = None,
@@ -199,13 +201,16 @@ def q_filter(
         f"{chosen['estimation_error']:.4f}, noise gain {chosen['noise_gain_mm_per_n']:.4f} mm/N\n"
         "[dob]\n"
         f"natural_frequency_hz = {chosen['fn_hz']:.4g}\n"
-        f"quality_factor = {chosen['q']:g}\n"
-        f"disturbance_bandwidth_hz = {bandwidth:g}\n"
+        f"quality_factor = {chosen['q']!r}\n"
+        f"disturbance_bandwidth_hz = {bandwidth!r}\n"
     )
     out.mkdir(parents=True, exist_ok=True)
     save_figure(q_design_figure(result), out / "q_filter_tradeoff.png")
     if json_output:
         typer.echo(json.dumps({**result, "fragment": fragment}, indent=2))
+        return
+    if not stdout_is_terminal():  # redirected to a file: the config fragment, as TOML
+        typer.echo(fragment, nl=False)
         return
     console = stdout_console()
     table = Table(
@@ -254,14 +259,30 @@ def _weights(text: str) -> list[float]:
 def tune_pid(
     q: Annotated[
         str | None,
-        typer.Option("--q", help="LQR state weights for [int e, e, de/dt], comma-separated."),
+        typer.Option(
+            "--q",
+            help="LQR state weights for [int e, e, de/dt], comma-separated.",
+            metavar="Q1,Q2,Q3",
+        ),
     ] = None,
-    r: Annotated[str | None, typer.Option("--r", help="LQR input weight.")] = None,
+    r: Annotated[
+        str | None, typer.Option("--r", help="LQR input weight.", metavar="NUMBER")
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", help="Write the config fragment (TOML) to this file.", dir_okay=False
+        ),
+    ] = None,
     preset: PresetOption = None,
     config: ConfigOption = None,
     json_output: JsonOption = False,
 ) -> None:
-    """LQR tuning of the motion PID from the stage model, printed as a config fragment."""
+    """LQR tuning of the motion PID from the stage model, as a config fragment (TOML).
+
+    On a terminal it prints the gains and the fragment; redirected (``> pid.toml``) it prints
+    the fragment alone, as TOML; ``--out FILE`` writes the fragment there.
+    """
     from headmotion.analysis.design import Margins
     from headmotion.analysis.loops import LoopModels
     from headmotion.config import with_overrides
@@ -286,9 +307,13 @@ def tune_pid(
         f"# inner loop: crossover {margins.crossover_hz or math.nan:.2f} Hz, phase margin "
         f"{margins.phase_margin_deg or math.nan:.1f} deg\n"
         "[motion_controller]\n"
-        f"lqr_state_weights = [{', '.join(f'{w:g}' for w in weights)}]\n"
-        f"lqr_input_weight = {input_weight:g}\n"
+        f"lqr_state_weights = [{', '.join(repr(float(w)) for w in weights)}]\n"
+        f"lqr_input_weight = {float(input_weight)!r}\n"
     )
+    if out is not None:
+        from headmotion.io import write_text
+
+        write_text(out, fragment)
     if json_output:
         typer.echo(
             json.dumps(
@@ -305,8 +330,23 @@ def tune_pid(
             )
         )
         return
+    if out is None and not stdout_is_terminal():  # redirected to a file: the fragment, as TOML
+        typer.echo(fragment, nl=False)
+        return
     console = stdout_console()
-    console.print(
-        f"Kpm = {gains.kp:.4f} V/mm, Kim = {gains.ki:.4f} V/(mm s), Kdm = {gains.kd:.4f} V s/mm"
-    )
-    console.print(fragment, end="", markup=False, highlight=False)
+    table = Table(title="LQR-tuned motion PID", title_justify="left")
+    for column in ("gain", "value", "unit"):
+        table.add_column(column)
+    table.add_row("Kpm", f"{gains.kp:.6g}", "V/mm")
+    table.add_row("Kim", f"{gains.ki:.6g}", "V/(mm s)")
+    table.add_row("Kdm", f"{gains.kd:.6g}", "V s/mm")
+    console.print(table)
+    if margins.crossover_hz is not None and margins.phase_margin_deg is not None:
+        console.print(
+            f"Inner loop: crossover {margins.crossover_hz:.2f} Hz, phase margin "
+            f"{margins.phase_margin_deg:.1f}°."
+        )
+    if out is not None:
+        console.print(f"Wrote the config fragment to {out} (use it with --config {out}).")
+    else:
+        console.print(fragment, end="", markup=False, highlight=False)

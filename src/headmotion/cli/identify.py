@@ -14,7 +14,14 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from headmotion.cli.app import ConfigOption, JsonOption, PresetOption, app, stdout_console
+from headmotion.cli.app import (
+    SECONDS,
+    ConfigOption,
+    JsonOption,
+    PresetOption,
+    app,
+    stdout_console,
+)
 from headmotion.errors import UserError
 
 if TYPE_CHECKING:
@@ -103,10 +110,12 @@ def identify(
         typer.Option("--validate", help="A second log on which the fit is also scored."),
     ] = None,
     start: Annotated[
-        str | None, typer.Option("--start", help="Use only samples from this time (s).")
+        str | None,
+        typer.Option("--start", help="Use only samples from this time (s).", metavar=SECONDS),
     ] = None,
     end: Annotated[
-        str | None, typer.Option("--end", help="Use only samples up to this time (s).")
+        str | None,
+        typer.Option("--end", help="Use only samples up to this time (s).", metavar=SECONDS),
     ] = None,
     detrend: Annotated[
         bool,

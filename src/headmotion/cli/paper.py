@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from headmotion.cli.app import (
+    SECONDS,
     ConfigOption,
     JsonOption,
     PresetOption,
@@ -19,6 +20,7 @@ from headmotion.cli.app import (
     stdout_console,
 )
 from headmotion.config import load_config, to_toml
+from headmotion.control.cascade import MODE_LABELS
 from headmotion.errors import UserError
 from headmotion.plant.head import HEAD_MOTION_HELP
 
@@ -76,7 +78,7 @@ def reproduce(
 
 @app.command()
 def simulate(
-    mode: Annotated[str, typer.Option("--mode", help="none, force or force+dob.")],
+    mode: Annotated[str, typer.Option("--mode", help=", ".join(MODE_LABELS.values()) + ".")],
     head_motion: Annotated[
         str,
         typer.Option(
@@ -89,6 +91,7 @@ def simulate(
         typer.Option(
             "--duration",
             help="Simulated seconds (default: experiment.duration_s, or the record's length).",
+            metavar=SECONDS,
         ),
     ] = None,
     out: Annotated[

@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from headmotion.cli.app import (
+    INTEGER,
     ConfigOption,
     JsonOption,
     PresetOption,
@@ -139,8 +140,10 @@ def procedure(
 
 @app.command()
 def faults(
-    runs: Annotated[str, typer.Option("--runs", help="Number of procedures, one fault each.")],
-    seed: Annotated[str, typer.Option("--seed", help="Campaign seed.")] = "1",
+    runs: Annotated[
+        str, typer.Option("--runs", help="Number of procedures, one fault each.", metavar=INTEGER)
+    ],
+    seed: Annotated[str, typer.Option("--seed", help="Campaign seed.", metavar=INTEGER)] = "1",
     mode: ModeOption = "force+dob",
     head_motion: HeadMotionOption = None,
     out: Annotated[Path, typer.Option("--out", help="Output directory.", file_okay=False)] = Path(
@@ -200,8 +203,10 @@ def faults(
 
 @app.command("success-rate")
 def success_rate(
-    runs: Annotated[str, typer.Option("--runs", help="Procedures per case and mode.")] = "20",
-    seed: Annotated[str, typer.Option("--seed", help="Study seed.")] = "1",
+    runs: Annotated[
+        str, typer.Option("--runs", help="Procedures per case and mode.", metavar=INTEGER)
+    ] = "20",
+    seed: Annotated[str, typer.Option("--seed", help="Study seed.", metavar=INTEGER)] = "1",
     out: Annotated[Path, typer.Option("--out", help="Output directory.", file_okay=False)] = Path(
         "success-out"
     ),

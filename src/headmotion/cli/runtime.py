@@ -12,6 +12,8 @@ import typer
 from rich.table import Table
 
 from headmotion.cli.app import (
+    INTEGER,
+    SECONDS,
     ConfigOption,
     JsonOption,
     PresetOption,
@@ -84,14 +86,17 @@ def read_key(bind: str, key_file: Path | None) -> bytes | None:
 
 @app.command("device-sim")
 def device_sim(
-    port: Annotated[str, typer.Option("--port", help="UDP port to listen on.")],
+    port: Annotated[
+        str,
+        typer.Option("--port", help="UDP port to listen on (0: any free one).", metavar=INTEGER),
+    ],
     head_motion: HeadMotionOption = None,
     fault: Annotated[
         list[str] | None,
         typer.Option("--fault", help="KIND@TIME_S[:MAGNITUDE] on the device side, repeatable."),
     ] = None,
     duration: Annotated[
-        str | None, typer.Option("--duration", help="Stop after this many s.")
+        str | None, typer.Option("--duration", help="Stop after this many s.", metavar=SECONDS)
     ] = None,
     bind: BindOption = LOOPBACK,
     key_file: KeyOption = None,
@@ -115,8 +120,7 @@ def device_sim(
     preset: PresetOption = None,
     config: ConfigOption = None,
 ) -> None:
-    """Serve the simulated rig over the wire protocol, in real time or in lock-step (see
-    docs/runtime.md)."""
+    """Serve the simulated rig over the wire protocol, in real time or in lock-step."""
     from headmotion.plant.faults import parse_fault
     from headmotion.plant.head import parse_head_motion
     from headmotion.runtime.devicesim import DeviceSim, print_json
@@ -173,7 +177,13 @@ def run(
     ] = False,
     mode: ModeOption = "force+dob",
     duration: Annotated[
-        str | None, typer.Option("--duration", help="Longest run, s (default: the procedure's).")
+        str | None,
+        typer.Option(
+            "--duration",
+            help="Longest run, s (default: the procedure's). Ctrl-C or SIGTERM ends it the "
+            "same way: a RETRACT first if the tube is in contact, then the logs are closed.",
+            metavar=SECONDS,
+        ),
     ] = None,
     log: Annotated[Path | None, typer.Option("--log", help="Log folder.", file_okay=False)] = None,
     bind: BindOption = LOOPBACK,
@@ -208,9 +218,7 @@ def run(
     ] = False,
     lockstep: LockstepOption = False,
 ) -> None:
-    """Run the controller, supervisor and procedure against a device at the control rate, or
-    in lock-step with it. Ctrl-C (or SIGTERM) ends the run as its duration would: a RETRACT
-    first if the tube is in contact, then the logs are closed."""
+    """Run the controller, supervisor and procedure against a device, in real time or lock-step."""
     from headmotion.procedure.controller import check_procedure_config
     from headmotion.runtime.device import UdpDevice, parse_device_url
     from headmotion.runtime.logs import RunLog

@@ -24,7 +24,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from headmotion.cli.app import JsonOption, app, stderr, stdout_console
+from headmotion.cli.app import INTEGER, JsonOption, app, stderr, stdout_console
 from headmotion.errors import UserError
 
 
@@ -124,7 +124,11 @@ def _worst_table(summary: dict[str, Any], swept: list[str]) -> Table | None:
     table = Table(title=f"Worst cases (by {metric})", title_justify="left")
     columns = ["scenario", "seed", *swept, *([metric] if metric else []), "success"]
     for column in columns:
-        table.add_column(column)
+        numeric = all(
+            isinstance(row.get(column), int | float) and not isinstance(row.get(column), bool)
+            for row in worst[:10]
+        )
+        table.add_column(column, justify="right" if numeric else "left")
     for row in worst[:10]:
         cells = []
         for column in columns:
@@ -139,7 +143,9 @@ def sweep(
     spec: Annotated[Path, typer.Argument(help="The sweep spec (TOML).", dir_okay=False)],
     workers: Annotated[
         str | None,
-        typer.Option("--workers", help="Run on a Dask LocalCluster of N worker processes."),
+        typer.Option(
+            "--workers", help="Run on a Dask LocalCluster of N worker processes.", metavar=INTEGER
+        ),
     ] = None,
     scheduler: Annotated[
         str | None,
@@ -153,7 +159,11 @@ def sweep(
     ] = False,
     chunk_size: Annotated[
         str | None,
-        typer.Option("--chunk-size", help="Scenarios per chunk (default: sweep.chunk_size)."),
+        typer.Option(
+            "--chunk-size",
+            help="Scenarios per chunk (default: sweep.chunk_size).",
+            metavar=INTEGER,
+        ),
     ] = None,
     json_output: JsonOption = False,
 ) -> None:

@@ -637,6 +637,14 @@ class ProcedureResult:
         }
 
 
+def step_time(steps: float, ts: float) -> float:
+    """The time of ``steps`` control periods of ``ts`` s, as the nearest double to the decimal
+    (``steps / rate`` for a whole rate in Hz): 45 periods of 1 ms are 0.045 s, not the
+    0.045000000000000005 that ``45 * 0.001`` gives."""
+    rate = round(1.0 / ts)
+    return steps / rate if rate * ts == 1.0 else steps * ts
+
+
 def interpret(
     config: Config,
     scenario: ProcedureScenario,
@@ -656,7 +664,7 @@ def interpret(
     event_list = []
     step_times: dict[str, list[float]] = {}
     for row in events[:n_events]:
-        t = float(row[EVENT.step]) * ts
+        t = step_time(float(row[EVENT.step]), ts)
         state = int(row[EVENT.procedure_state])
         mode = int(row[EVENT.supervisor_state])
         name = steps.STATE_NAMES[state] if mode == sup.ARMED else sup.MODE_NAMES[mode]
@@ -666,7 +674,7 @@ def interpret(
         letter = steps.STEP_LETTERS[state]
         if letter and mode == sup.ARMED:
             step_times.setdefault(letter, [t, t])
-    end_s = float(summary[SUMMARY.steps]) * ts
+    end_s = step_time(float(summary[SUMMARY.steps]), ts)
     # each step lasts from its first event to the next step's first event
     letters = sorted(step_times)
     spans = {}
@@ -677,8 +685,8 @@ def interpret(
     detection_list = []
     for i, fault in enumerate(scenario.faults):
         seen, step = detections[i, DETECTION.observable], detections[i, DETECTION.detected]
-        observable = None if seen < 0.0 else float(seen) * ts
-        detected = None if step == NOT_DETECTED else float(step) * ts
+        observable = None if seen < 0.0 else step_time(float(seen), ts)
+        detected = None if step == NOT_DETECTED else step_time(float(step), ts)
         latency = None
         if step != NOT_DETECTED:
             latency = int(step) - (int(seen) if seen >= 0.0 else int(step))
