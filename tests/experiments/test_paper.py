@@ -11,6 +11,8 @@ from headmotion.experiments.paper import paper_reference
 from headmotion.report.markdown import paper_report
 from headmotion.report.tables import cells, tables_csv
 
+# The project's workspace keeps the paper's Tables 1-2 as transcribed, in shared/reference/,
+# beside the repository (not in it); the package carries a copy of them.
 SHARED_REFERENCE = (
     Path(__file__).resolve().parents[3] / "shared" / "reference" / "paper_tables.json"
 )
@@ -18,7 +20,12 @@ SHARED_REFERENCE = (
 
 def test_packaged_reference_equals_shared_copy() -> None:
     if not SHARED_REFERENCE.exists():
-        pytest.skip("shared reference not present in this checkout")
+        pytest.skip(
+            f"{SHARED_REFERENCE} not found: it is the project workspace's transcription of the "
+            "paper's Tables 1-2, kept beside the repository, not in it, so a clone outside the "
+            "workspace lacks it; the packaged copy (src/headmotion/experiments/"
+            "paper_tables.json) that every other test uses is checked against it only there"
+        )
     assert paper_reference() == json.loads(SHARED_REFERENCE.read_text())
 
 
