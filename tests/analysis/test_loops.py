@@ -103,3 +103,38 @@ def test_learning_mode_is_the_lead_mode_plus_the_frozen_canceller(paper_config) 
     assert np.all(gain < 1e-6 * lead)
     off = [nominal * 1.5, 0.05, 1.0]
     assert np.all(np.isfinite(models.disturbance_to_force(Mode.FORCE_LEARNING, off)))
+
+
+def test_the_models_are_built_once_per_configuration(paper_config, monkeypatch) -> None:
+    """A second call with the same configuration, or one that differs only in the true
+    membrane, builds nothing (counted by the LQR solves); its loops equal a fresh build's."""
+    import headmotion.analysis.loops as loops
+
+    calls = []
+    solve = loops.motion_gains
+    monkeypatch.setattr(loops, "motion_gains", lambda config: calls.append(1) or solve(config))
+    monkeypatch.setattr(loops, "_MEMO", type(loops._MEMO)())
+    first = LoopModels.from_config(paper_config)
+    built = len(calls)
+    assert built >= 1
+    again = LoopModels.from_config(paper_config)
+    softer = with_overrides(
+        paper_config, {"membrane": {"stiffness_ratio": 0.5, "damping_scale": 2.0}}
+    )
+    memo = LoopModels.from_config(softer)
+    assert len(calls) == built  # nothing rebuilt
+    assert again.compensators is first.compensators
+    loops._MEMO.clear()
+    fresh = LoopModels.from_config(softer)
+    assert len(calls) > built
+    frequencies = np.array([0.05, 0.2, 1.0, 4.0])
+    for mode in (Mode.FORCE, Mode.FORCE_DOB, Mode.FORCE_KALMAN):
+        np.testing.assert_array_equal(
+            memo.disturbance_to_force(mode, frequencies),
+            fresh.disturbance_to_force(mode, frequencies),
+        )
+    # and a change anywhere else is another configuration
+    other = with_overrides(paper_config, {"dob": {"natural_frequency_hz": 3.0}})
+    before = len(calls)
+    LoopModels.from_config(other)
+    assert len(calls) > before

@@ -170,6 +170,9 @@ def test_the_compile_spinner_comes_before_the_compilation(
         def __enter__(self) -> Status:
             return self
 
+        def update(self, message: str) -> None:
+            assert message == shown[-1]
+
         def __exit__(self, *_: Any) -> None:
             pass
 

@@ -12,6 +12,36 @@ from headmotion.sim.procedure import RECORD_COLUMNS
 from tests.cli.test_paper import assert_user_error, run
 
 
+class Started(Exception):
+    """Raised where the simulation would start."""
+
+
+@pytest.mark.parametrize("cold", [True, False], ids=["cold", "warm"])
+def test_procedure_shows_its_progress_before_the_kernels_compile(monkeypatch, cold: bool) -> None:
+    """On a cold cache the progress line, saying that the kernels compile and about how long,
+    is on the terminal before the simulation (and so the compilation) starts."""
+    import importlib
+    import io
+
+    from rich.console import Console
+
+    app_module = importlib.import_module("headmotion.cli.app")
+    terminal = io.StringIO()
+    monkeypatch.setattr(app_module, "stderr", Console(file=terminal, force_terminal=True))
+    monkeypatch.setattr(app_module, "kernels_cached", lambda dispatchers: not cold)
+    shown: list[str] = []
+
+    def simulate_procedure(*_: object, **__: object) -> None:
+        shown.append(terminal.getvalue())
+        raise Started
+
+    monkeypatch.setattr("headmotion.sim.procedure.simulate_procedure", simulate_procedure)
+    with pytest.raises(Started):
+        run(["procedure", "--json"], None)  # type: ignore[arg-type]
+    assert "procedure, force+dob" in shown[0]
+    assert ("compiling the kernels (first run only, about" in shown[0]) == cold
+
+
 def test_procedure_json_and_outputs(tmp_path: Path, capsys) -> None:
     code, out, _ = run(
         ["procedure", "--out", str(tmp_path), "--fault", "spike@4:0.2", "--json"], capsys

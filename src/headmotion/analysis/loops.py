@@ -24,7 +24,10 @@ which for the paper's DOB (``E_x = Q``, ``E_F = Q/P_fn``, ``H = 1``) is
 
 from __future__ import annotations
 
+import functools
 import math
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import control as ct
@@ -37,6 +40,40 @@ from headmotion.control.dob import QFilter
 from headmotion.control.tuning import motion_gains
 
 Complex = NDArray[np.complex128]
+MEMO_SIZE = 16
+"""Configurations whose loop models are kept (:func:`_per_configuration`)."""
+TRUE_MEMBRANE = {"stiffness_ratio", "damping_scale"}
+"""The ``[membrane]`` fields that make the true P_f: nothing else in the loops depends on them."""
+_MEMO: OrderedDict[tuple[str, bool], LoopModels] = OrderedDict()
+
+
+def _per_configuration(build: Callable[..., LoopModels]) -> Callable[..., LoopModels]:
+    """Build :class:`LoopModels` once per configuration (one build solves the LQR about seven
+    times and realises every mode's blocks: about 0.5 s).
+
+    The memo is keyed by the configuration's JSON without the true membrane, which is put on
+    the models afresh at every call: the controller is built from the nominal P_fn, so no
+    block but P_f depends on it, and the robustness map, which varies only P_f, builds the
+    blocks once.
+    """
+
+    @functools.wraps(build)
+    def from_config(
+        cls: type[LoopModels], config: Config, with_compensators: bool = True
+    ) -> LoopModels:
+        key = (config.model_dump_json(exclude={"membrane": TRUE_MEMBRANE}), with_compensators)
+        models = _MEMO.get(key)
+        if models is None:
+            models = build(cls, config, with_compensators)
+            _MEMO[key] = models
+            if len(_MEMO) > MEMO_SIZE:
+                _MEMO.popitem(last=False)
+        else:
+            _MEMO.move_to_end(key)
+        num, den = config.membrane.true_coefficients()
+        return models.with_membrane(ct.tf(num, den))
+
+    return from_config
 
 
 @dataclass(frozen=True)
@@ -63,6 +100,7 @@ class LoopModels:
     compensators: dict[Mode, CompensatorBlocks] = field(default_factory=dict)
 
     @classmethod
+    @_per_configuration
     def from_config(cls, config: Config, with_compensators: bool = True) -> LoopModels:
         """The linear loop models of ``config`` (true membrane with its stiffness ratio).
 

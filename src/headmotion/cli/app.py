@@ -195,8 +195,12 @@ itself (``first-run-times.json`` beside the cache)."""
 @contextmanager
 def working(message: str) -> Iterator[None]:
     """A spinner with ``message`` on stderr while the block runs; it leaves no trace, and shows
-    nothing when stderr is not a terminal."""
-    with stderr.status(message, spinner="dots"):
+    nothing when stderr is not a terminal. It is drawn before the block starts (a compilation
+    can hold the interpreter for seconds before the spinner's thread runs)."""
+    with stderr.status(message, spinner="dots") as status:
+        status.update(message)
+        if stderr.is_terminal:
+            stderr.file.flush()
         yield
 
 
@@ -238,24 +242,32 @@ def _remember_s(group: str, seconds: float) -> None:
 
 
 @contextmanager
-def compiling(dispatchers: list[Any], group: str, warm_message: str) -> Iterator[bool]:
-    """A spinner around the first calls of ``dispatchers``: on a cold cache "compiling the
-    kernels (first run only, about N s)…", N from the last cold run here (or
-    :data:`FIRST_RUN_S`), and the time it took is kept for the next estimate; otherwise
-    ``warm_message``. Yields whether the kernels were cold.
-    """
-    cold = not kernels_cached(dispatchers)
-    if not cold:
-        with working(warm_message):
-            yield False
+def first_run(dispatchers: list[Any], group: str) -> Iterator[str]:
+    """Yields ``""`` when ``dispatchers`` are compiled or cached, else the note "compiling the
+    kernels (first run only, about N s)", N from the last cold run of ``group`` here (or
+    :data:`FIRST_RUN_S`); the time a cold block took is kept for the next estimate."""
+    if kernels_cached(dispatchers):
+        yield ""
         return
     start = time.monotonic()
-    with working(
-        f"compiling the kernels (first run only, about {_about_s(group):.0f} s)… then "
-        + warm_message
-    ):
-        yield True
+    yield f"compiling the kernels (first run only, about {_about_s(group):.0f} s)"
     _remember_s(group, time.monotonic() - start)
+
+
+@contextmanager
+def compiling(dispatchers: list[Any], group: str, warm_message: str) -> Iterator[bool]:
+    """A spinner around the first calls of ``dispatchers``: "compiling the kernels (first run
+    only, about N s)… then ``warm_message``" on a cold cache (:func:`first_run`), else
+    ``warm_message``. Yields whether the kernels were cold."""
+    with first_run(dispatchers, group) as note:
+        with working(f"{note}… then {warm_message}" if note else warm_message):
+            yield bool(note)
+
+
+def noted(description: str, note: str) -> str:
+    """A progress bar's ``description``, after the first-run ``note`` while there is one (the
+    note first: a narrow terminal cuts the end of a description)."""
+    return f"{note}… {description}" if note else description
 
 
 def _one_line(text: str) -> str:

@@ -13,8 +13,11 @@ from headmotion.cli.app import (
     JsonOption,
     PresetOption,
     app,
+    first_run,
+    noted,
     progress_bar,
     stdout_console,
+    working,
 )
 from headmotion.cli.procedure import compensation_mode
 from headmotion.config import load_config
@@ -47,21 +50,24 @@ def compare(
     json_output: JsonOption = False,
 ) -> None:
     """Run every compensation mode on the same cases, sensors and noise; pick the best."""
-    from headmotion.experiments.compare import (
-        check_targets,
-        default_cases,
-        run_comparison,
-    )
-    from headmotion.io import write_text
-    from headmotion.plant.head import parse_head_motion
-    from headmotion.report.compare import (
-        comparison_bars,
-        comparison_table,
-        disturbance_response_figure,
-        hardest_case_figure,
-        targets_table,
-    )
-    from headmotion.report.figures import save_figure
+    with working("loading the simulator…"):
+        from headmotion.experiments.compare import (
+            check_targets,
+            default_cases,
+            run_comparison,
+        )
+        from headmotion.io import write_text
+        from headmotion.plant.head import parse_head_motion
+        from headmotion.report.compare import (
+            comparison_bars,
+            comparison_table,
+            disturbance_response_figure,
+            hardest_case_figure,
+            targets_table,
+        )
+        from headmotion.report.figures import save_figure
+        from headmotion.sim.kernel import run_scenario
+        from headmotion.sim.procedure import run_procedure
 
     settings = load_config(preset=preset, path=config)
     modes = [compensation_mode(text, allow_none=True) for text in mode] if mode else None
@@ -73,8 +79,10 @@ def compare(
     from headmotion.control.cascade import Mode
 
     n_modes = len(set(modes or list(Mode)) | {Mode.FORCE_DOB})
-    with progress_bar() as progress:
-        task = progress.add_task("comparing", total=len(cases) * n_modes)
+    kernels = [run_scenario, run_procedure] if procedures else [run_scenario]
+    with first_run(kernels, "procedure") as note, progress_bar() as progress:
+        task = progress.add_task(noted("comparing", note), total=len(cases) * n_modes)
+        progress.refresh()
 
         def advance(description: str) -> None:
             progress.update(task, advance=1, description=f"comparing: {description}")

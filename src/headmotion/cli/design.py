@@ -15,6 +15,8 @@ from headmotion.cli.app import (
     JsonOption,
     PresetOption,
     app,
+    first_run,
+    noted,
     positive_number,
     progress_bar,
     stdout_console,
@@ -33,24 +35,29 @@ OutOption = Annotated[Path, typer.Option("--out", help="Output directory.", file
 
 def run_design(config: Config) -> dict[str, Any]:
     """Summary, robustness map and simulator cross-check, with progress on stderr."""
-    from headmotion.analysis.design import FORCE_MODES, design_summary
-    from headmotion.analysis.robustness import robustness_map, stiffness_robustness
-    from headmotion.experiments.robustness import cross_check
-
-    design = config.design
     with progress_bar() as progress:
-        task = progress.add_task("loop analysis", total=None)
+        task = progress.add_task("loading the analysis…", total=None)
+        progress.refresh()
+        from headmotion.analysis.design import FORCE_MODES, design_summary
+        from headmotion.analysis.robustness import robustness_map, stiffness_robustness
+        from headmotion.experiments.robustness import cross_check
+        from headmotion.sim.kernel import run_scenario
+
+        design = config.design
+        progress.update(task, description="loop analysis of every mode")
         summary = design_summary(config)
         points = design.stiffness_points * design.damping_points
         progress.update(task, description="robustness map", total=points, completed=0)
         robustness = robustness_map(config, on_point=lambda: progress.advance(task))
-        progress.update(
-            task,
-            description="simulator cross-check",
-            total=len(design.cross_check_points),
-            completed=0,
-        )
-        checks = cross_check(config, on_point=lambda: progress.advance(task))
+        with first_run([run_scenario], "simulation") as note:
+            progress.update(
+                task,
+                description=noted("simulator cross-check", note),
+                total=len(design.cross_check_points),
+                completed=0,
+            )
+            progress.refresh()
+            checks = cross_check(config, on_point=lambda: progress.advance(task))
         progress.update(task, description="stiffness robustness of every mode")
         per_mode = stiffness_robustness(config, FORCE_MODES)
     return {

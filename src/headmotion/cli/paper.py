@@ -15,9 +15,12 @@ from headmotion.cli.app import (
     PresetOption,
     app,
     config_app,
+    first_run,
+    noted,
     positive_number,
     progress_bar,
     stdout_console,
+    working,
 )
 from headmotion.config import load_config, to_toml
 from headmotion.control.cascade import MODE_LABELS
@@ -41,19 +44,22 @@ def reproduce(
     json_output: JsonOption = False,
 ) -> None:
     """Run the paper's six sine cases in every mode: Tables 1-2, Fig. 5 and report.md."""
-    from headmotion.experiments.paper import run_paper_experiment
-    from headmotion.io import write_text
-    from headmotion.report.figures import fig5, save_figure
-    from headmotion.report.markdown import paper_report
-    from headmotion.report.tables import render_tables, tables_csv
+    with working("loading the simulator…"):
+        from headmotion.experiments.paper import run_paper_experiment
+        from headmotion.io import write_text
+        from headmotion.report.figures import fig5, save_figure
+        from headmotion.report.markdown import paper_report
+        from headmotion.report.tables import render_tables, tables_csv
+        from headmotion.sim.kernel import run_scenario
 
     settings = load_config(preset=preset, path=config)
     total = 3 * len(settings.experiment.sine_cases)
     fig5_case = (settings.experiment.fig5_frequency_hz, settings.experiment.fig5_amplitude_mm)
     if fig5_case not in settings.experiment.sine_cases:
         total += 3
-    with progress_bar() as progress:
-        task = progress.add_task(f"reproducing ({settings.preset})", total=total)
+    with first_run([run_scenario], "simulation") as note, progress_bar() as progress:
+        task = progress.add_task(noted(f"reproducing ({settings.preset})", note), total=total)
+        progress.refresh()
 
         def advance(description: str) -> None:
             progress.update(task, advance=1, description=f"reproducing: {description}")
@@ -132,8 +138,13 @@ def simulate(
     window_start = settings.experiment.window_start_s
     if window_start >= seconds:
         window_start = 0.0
-    with progress_bar() as progress:
-        progress.add_task(f"simulating {motion.label}, mode {selected.label}", total=None)
+    from headmotion.sim.kernel import run_scenario
+
+    with first_run([run_scenario], "simulation") as note, progress_bar() as progress:
+        progress.add_task(
+            noted(f"simulating {motion.label}, mode {selected.label}", note), total=None
+        )
+        progress.refresh()
         result = run_simulation(
             settings, selected, motion, seconds, window_start, record=out is not None
         )

@@ -15,8 +15,11 @@ from headmotion.cli.app import (
     JsonOption,
     PresetOption,
     app,
+    first_run,
+    noted,
     progress_bar,
     stdout_console,
+    working,
 )
 from headmotion.config import Config, load_config
 from headmotion.control.cascade import Mode
@@ -96,19 +99,21 @@ def procedure(
     json_output: JsonOption = False,
 ) -> None:
     """Simulate the whole procedure (a)-(e) under the safety supervisor, with faults."""
-    from headmotion.plant.faults import parse_fault
-    from headmotion.plant.head import parse_head_motion
-    from headmotion.procedure.controller import check_procedure_config
-    from headmotion.report.procedure import timeline_table
-    from headmotion.sim.procedure import simulate_procedure
+    with working("loading the simulator…"):
+        from headmotion.plant.faults import parse_fault
+        from headmotion.plant.head import parse_head_motion
+        from headmotion.procedure.controller import check_procedure_config
+        from headmotion.report.procedure import timeline_table
+        from headmotion.sim.procedure import run_procedure, simulate_procedure
 
     selected = compensation_mode(mode)
     settings = load_config(preset=preset, path=config)
     check_procedure_config(settings)
     motion = parse_head_motion(head_motion or settings.procedure.head_motion)
     faults = [parse_fault(spec, settings, settings.procedure.timeout_s) for spec in fault or []]
-    with progress_bar() as progress:
-        progress.add_task(f"procedure, {selected.label}, {motion.label}", total=None)
+    with first_run([run_procedure], "procedure") as note, progress_bar() as progress:
+        progress.add_task(noted(f"procedure, {selected.label}, {motion.label}", note), total=None)
+        progress.refresh()  # on the screen before the compilation holds the interpreter
         result = simulate_procedure(settings, selected, motion, faults, record=True)
     title = f"Procedure, {selected.label}, {motion.label}"
     if faults:
@@ -167,8 +172,11 @@ def faults(
     settings = load_config(preset=preset, path=config)
     check_procedure_config(settings)
     motion = parse_head_motion(head_motion or settings.procedure.head_motion)
-    with progress_bar() as progress:
-        task = progress.add_task("fault campaign", total=2 * n_runs)
+    from headmotion.sim.procedure import run_procedure_batch
+
+    with first_run([run_procedure_batch], "batch") as note, progress_bar() as progress:
+        task = progress.add_task(noted("fault campaign", note), total=2 * n_runs)
+        progress.refresh()
 
         def advance(phase: str, done: int, total: int) -> None:
             offset = 0 if phase == "baseline" else total
@@ -224,8 +232,11 @@ def success_rate(
     settings = load_config(preset=preset, path=config)
     check_procedure_config(settings)
     total = (len(study_cases(settings)) + 1) * len(MODES) * n_runs
-    with progress_bar() as progress:
-        task = progress.add_task("success-rate study", total=total)
+    from headmotion.sim.procedure import run_procedure_batch
+
+    with first_run([run_procedure_batch], "batch") as note, progress_bar() as progress:
+        task = progress.add_task(noted("success-rate study", note), total=total)
+        progress.refresh()
         results = success_study(
             settings, n_runs, study_seed, lambda done, _: progress.update(task, completed=done)
         )

@@ -18,9 +18,11 @@ from headmotion.cli.app import (
     JsonOption,
     PresetOption,
     app,
+    compiling,
     positive_number,
     stderr,
     stdout_console,
+    working,
 )
 from headmotion.cli.procedure import HeadMotionOption, ModeOption, compensation_mode
 from headmotion.config import load_config
@@ -121,10 +123,13 @@ def device_sim(
     config: ConfigOption = None,
 ) -> None:
     """Serve the simulated rig over the wire protocol, in real time or in lock-step."""
-    from headmotion.plant.faults import parse_fault
-    from headmotion.plant.head import parse_head_motion
-    from headmotion.runtime.devicesim import DeviceSim, print_json
-    from headmotion.runtime.loop import request_realtime
+    with working("loading the simulated rig…"):
+        from headmotion.plant.faults import parse_fault
+        from headmotion.plant.head import parse_head_motion
+        from headmotion.runtime import protocol
+        from headmotion.runtime.devicesim import DeviceSim, print_json
+        from headmotion.runtime.loop import request_realtime
+        from headmotion.sim.rig import rig_period
 
     try:
         number = int(port)
@@ -138,9 +143,10 @@ def device_sim(
     motion = parse_head_motion(head_motion or settings.procedure.head_motion)
     faults = [parse_fault(spec, settings) for spec in fault or []]
     try:
-        sim = DeviceSim(
-            settings, motion, faults, number, bind, key, seed, spin=spin, lockstep=lockstep
-        )
+        with compiling([rig_period, protocol.encode, protocol.decode], "rig", "starting the rig"):
+            sim = DeviceSim(
+                settings, motion, faults, number, bind, key, seed, spin=spin, lockstep=lockstep
+            )
     except OSError as exc:
         raise UserError(
             f"--port {number} on {bind}: cannot listen there ({exc.strerror})"
@@ -219,11 +225,12 @@ def run(
     lockstep: LockstepOption = False,
 ) -> None:
     """Run the controller, supervisor and procedure against a device, in real time or lock-step."""
-    from headmotion.procedure.controller import check_procedure_config
-    from headmotion.runtime.device import UdpDevice, parse_device_url
-    from headmotion.runtime.logs import RunLog
-    from headmotion.runtime.loop import RequestSource, Status, run_loop, warm_up
-    from headmotion.runtime.telemetry import RuntimeChannels, channel_endpoints
+    with working("loading the runtime…"):
+        from headmotion.procedure.controller import check_procedure_config, controller_sample
+        from headmotion.runtime.device import UdpDevice, parse_device_url
+        from headmotion.runtime.logs import RunLog
+        from headmotion.runtime.loop import RequestSource, Status, run_loop, warm_up
+        from headmotion.runtime.telemetry import RuntimeChannels, channel_endpoints
 
     if procedure == hold_force:
         raise UserError("run: give exactly one of --procedure and --hold-force")
@@ -256,8 +263,8 @@ def run(
             lockstep=lockstep,
         )
         link.open()  # first, so that an absent device is one line at once
-        stderr.print("preparing the controller (compiled once, then cached)...")
-        warm_up(settings, selected)
+        with compiling([controller_sample], "controller", "preparing the controller"):
+            warm_up(settings, selected)
         if run_log is not None:
             run_log.event(
                 0.0,

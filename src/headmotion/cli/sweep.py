@@ -24,7 +24,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from headmotion.cli.app import INTEGER, JsonOption, app, stderr, stdout_console
+from headmotion.cli.app import INTEGER, JsonOption, app, first_run, noted, stderr, stdout_console
 from headmotion.errors import UserError
 
 
@@ -178,16 +178,29 @@ def sweep(
         raise UserError("--workers and --scheduler: give one of them (or neither, to run here)")
     plan = load_spec(spec)  # every spec error is reported here, before any work
     check_out_dir(plan, out, size, resume)
+    from headmotion.sim.kernel import run_batch
+    from headmotion.sim.procedure import run_procedure_batch
+
+    kernels = [run_procedure_batch if plan.kind == "procedure" else run_batch]
     try:
-        with _executor(n_workers, scheduler) as executor, sweep_progress() as progress:
+        with (
+            first_run(kernels, "batch") as note,
+            _executor(n_workers, scheduler) as executor,
+            sweep_progress() as progress,
+        ):
             tasks: list[TaskID] = []
+            first: list[int] = []
 
             def advance(done: int, total: int) -> None:
                 # the task starts at the scenarios already on disk, so a resumed sweep's
                 # rate and time left count only the scenarios computed now
+                label = f"sweep, {executor.description}"
                 if not tasks:
-                    label = f"sweep, {executor.description}"
-                    tasks.append(progress.add_task(label, total=total, completed=done))
+                    first.append(done)
+                    tasks.append(progress.add_task(noted(label, note), total=total, completed=done))
+                    progress.refresh()
+                elif done > first[0]:  # a chunk is done: the kernels are compiled
+                    progress.update(tasks[0], description=label)
                 progress.update(tasks[0], completed=done, total=total)
 
             outcome = run_sweep(plan, out, executor, size, resume, on_progress=advance)
