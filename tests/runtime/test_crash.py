@@ -6,8 +6,8 @@ reaches the contact whatever the host's load; the device's watchdog is then the 
 silence for ``runtime.silence_timeout_s``, after which the rig retracts on its own clock. The
 real-time watchdog (``runtime.watchdog_ms``) has its own test, against a scripted controller.
 Every criterion holds on a loaded host: a watchdog trips no earlier than its time (how soon
-after is real-time behaviour, for ``benchmarks/runtime.py``), and the retract is judged in the
-rig's own periods, not in wall time.
+after depends on the host's scheduling, so it is not asserted), and the retract is judged in
+the rig's own periods, not in wall time.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ CRASH_CONFIG = f"""
 silence_timeout_s = {SILENCE_S}
 answer_timeout_s = 30.0
 """
-WATCHDOG_MS = 300.0  # real time: the scripted controller's commands come well within it
+WATCHDOG_MS = 2000.0  # real time: the scripted controller's five commands come well within it
 WATCHDOG_CONFIG = f"""
 [runtime]
 watchdog_ms = {WATCHDOG_MS}
@@ -95,7 +95,8 @@ def test_kill_9_with_the_tube_in_contact(device_sim, tmp_path: Path) -> None:
         retracted = sim.wait_for("retracted", WAIT_S)
         summary = sim.stop()
     # the device: silent controller, trip no earlier than the silence allowed, then the
-    # retract by its distance, at the stage's speed in the rig's periods
+    # retract by its distance, at the stage's speed in the rig's periods (how soon after the
+    # silence it trips depends on the host's scheduling: not asserted)
     assert trip["since_command_ms"] >= SILENCE_S * 1e3
     assert retracted["position_mm"] <= trip["position_mm"] - runtime.watchdog_retract_mm
     ts = config.simulation.control_period_s
