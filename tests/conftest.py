@@ -1,8 +1,13 @@
 """Shared fixtures: the two presets and one run of the paper's experiment per session; the
-tests that drive the browser run on one pytest-xdist worker."""
+tests that drive the browser run on one pytest-xdist worker; on a cold numba cache the big
+kernels are compiled once, in parallel, before the tests start (tests/warm_kernels.py)."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -42,3 +47,48 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         relative = Path(item.fspath).relative_to(root).parts
         if relative and relative[0] in BROWSER_TESTS:
             item.add_marker(pytest.mark.xdist_group("browser"))
+
+
+WARM_TIMEOUT_S = 900.0
+"""The longest the parallel compilation may take before the tests start anyway (measured:
+2-3 min cold on 2 loaded cores)."""
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Compile the cold kernel groups in parallel before a run of the whole suite (in
+    pytest-xdist's controller, or in a run without it); the workers then find them in the
+    cache. A run of chosen tests compiles only what they call, as they call it."""
+    whole_suite = config.args_source == pytest.Config.ArgsSource.TESTPATHS
+    if hasattr(config, "workerinput") or config.option.collectonly or not whole_suite:
+        return
+    from tests.warm_kernels import cold_groups
+
+    groups = cold_groups()
+    if not groups:
+        return
+    root = Path(__file__).resolve().parents[1]
+    reporter = config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None:
+        reporter.write_line(
+            f"compiling the kernels for a cold numba cache ({', '.join(groups)}, in parallel; "
+            "first run only)..."
+        )
+    started = time.monotonic()
+    processes = [
+        subprocess.Popen(
+            [sys.executable, "-m", "tests.warm_kernels", group],
+            cwd=root,
+            env={**os.environ, "PYTHONWARNINGS": "ignore"},
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        for group in groups
+    ]
+    for process in processes:
+        try:
+            process.wait(timeout=max(WARM_TIMEOUT_S - (time.monotonic() - started), 1.0))
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    if reporter is not None:
+        reporter.write_line(f"compiled in {time.monotonic() - started:.0f} s")
