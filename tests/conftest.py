@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -54,10 +55,12 @@ WARM_TIMEOUT_S = 900.0
 2-3 min cold on 2 loaded cores)."""
 
 
-def pytest_configure(config: pytest.Config) -> None:
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist starts its workers
+def pytest_sessionstart(session: pytest.Session) -> None:
     """Compile the cold kernel groups in parallel before a run of the whole suite (in
     pytest-xdist's controller, or in a run without it); the workers then find them in the
     cache. A run of chosen tests compiles only what they call, as they call it."""
+    config = session.config
     whole_suite = config.args_source == pytest.Config.ArgsSource.TESTPATHS
     if hasattr(config, "workerinput") or config.option.collectonly or not whole_suite:
         return
@@ -67,12 +70,11 @@ def pytest_configure(config: pytest.Config) -> None:
     if not groups:
         return
     root = Path(__file__).resolve().parents[1]
-    reporter = config.pluginmanager.get_plugin("terminalreporter")
-    if reporter is not None:
-        reporter.write_line(
-            f"compiling the kernels for a cold numba cache ({', '.join(groups)}, in parallel; "
-            "first run only)..."
-        )
+    say = _say(config)
+    say(
+        f"compiling the kernels for a cold numba cache ({', '.join(groups)}, in parallel; "
+        "first run only)..."
+    )
     started = time.monotonic()
     processes = [
         subprocess.Popen(
@@ -84,11 +86,22 @@ def pytest_configure(config: pytest.Config) -> None:
         )
         for group in groups
     ]
-    for process in processes:
-        try:
-            process.wait(timeout=max(WARM_TIMEOUT_S - (time.monotonic() - started), 1.0))
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+    try:
+        for process in processes:
+            try:
+                process.wait(timeout=max(WARM_TIMEOUT_S - (time.monotonic() - started), 1.0))
+            except subprocess.TimeoutExpired:
+                pass  # the tests compile what is left
+    finally:  # timed out, or interrupted: no compiler left running
+        for process in processes:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    say(f"compiled in {time.monotonic() - started:.0f} s")
+
+
+def _say(config: pytest.Config) -> Any:
+    reporter = config.pluginmanager.get_plugin("terminalreporter")
     if reporter is not None:
-        reporter.write_line(f"compiled in {time.monotonic() - started:.0f} s")
+        return reporter.write_line
+    return lambda line: print(line, file=sys.stderr, flush=True)
