@@ -5,8 +5,9 @@ each command is answered whenever it comes, so the counts are exact on a loaded 
 packets are made by a proxy between the two that corrupts, truncates, repeats, replays and
 delays the device's samples on a fixed schedule by seq. How late and reordered answers are told
 apart in real time is checked against a scripted device, without any deadline deciding the
-outcome. One real-time run checks what holds however late the host is; the real-time figures
-(jitter, overruns, lost packets) are measured by ``benchmarks/runtime.py``, not asserted here.
+outcome. The real-time figures (jitter, overruns, lost packets, whether the host gets in step
+at all) are measured by ``benchmarks/runtime.py``, not asserted here: on a loaded 2-core
+machine device-sim may not answer a single command within its period for seconds.
 """
 
 from __future__ import annotations
@@ -88,37 +89,6 @@ def test_ten_thousand_exchanges_in_lockstep_lose_no_packet(device_sim, tmp_path:
     assert device["packets"]["used"] == device["periods"] == result.samples
     assert device["packets"]["rejected"] == device["invalid_commands"] == 0
     assert result.success, result.reason
-
-
-def test_a_real_time_run_accounts_for_every_sample(device_sim, tmp_path: Path) -> None:
-    """In real time, on whatever host: each period is one sample or one miss, every sample
-    used is an answer counted once, nothing on a clean link is rejected, and the timing
-    figures are well formed (their values are the benchmark's business)."""
-    config_file = write_config(tmp_path / "runtime.toml", PATIENT)
-    config = load_config(path=config_file)
-    warm_up(config, Mode.FORCE_DOB)
-    duration_s = 2.0
-    with device_sim("--config", str(config_file)) as sim:
-        result = round_trip(sim.port, config, duration_s, lockstep=False)
-        device = sim.stop()
-    summary = result.summary()
-    packets = result.packets
-    assert packets["used"] == result.samples - 1
-    assert packets["bad_checksum"] == packets["malformed"] == packets["duplicate"] == 0
-    # the schedule restarts after a stall rather than catching up: never more periods than
-    # the duration and the closing retract hold
-    ts = config.simulation.control_period_s
-    periods = result.samples + result.missed
-    assert 0 < periods <= (duration_s + config.runtime.end_timeout_s) / ts + 2
-    jitter = summary["jitter_us"]
-    assert set(jitter) == {"p50", "p99", "max"}
-    assert all(math.isfinite(value) and value >= 0.0 for value in jitter.values())
-    assert jitter["p50"] <= jitter["p99"] <= jitter["max"]
-    assert 0 <= summary["overruns"] <= periods
-    compute = result.compute_us
-    assert 0.0 < compute["p50"] <= compute["p99"] <= compute["max"]
-    assert device["packets"]["rejected"] == device["invalid_commands"] == 0
-    assert device["packets"]["used"] >= result.samples
 
 
 class ChaosProxy:

@@ -1,8 +1,9 @@
 """The real-time loop: the same commands as the batch simulator, requests, a full disk.
 
 The tests of the loop's logic run it in lock-step (``lockstep=True``): no sleeping to deadlines
-and time counted by the device's clock, so they hold on a loaded host. The one that checks the
-real-time schedule's handling of a silent device asserts counts of samples, not times.
+and time counted by the device's clock, so they hold on a loaded host. Two run the real-time
+schedule against devices in process, which answer at once: they assert what holds however late
+the host wakes (counts, the shape of the timing figures), never a time.
 """
 
 from __future__ import annotations
@@ -164,3 +165,22 @@ def test_a_stop_request_ends_the_run_as_its_duration_would() -> None:
     assert result.final_state == "RETRACT"
     ts = config.simulation.control_period_s
     assert 3000 < result.samples < 3000 + config.runtime.end_timeout_s / ts + 2
+
+
+def test_the_real_time_schedule_accounts_for_every_period() -> None:
+    """The real-time path (synchronisation, sleeping to deadlines, the timing figures) against
+    the in-process rig: each period is one sample, every sample after the first answers a
+    command, and the figures are well formed. A late host runs fewer periods, never more."""
+    config = load_config()
+    device = SimDevice(config, parse_head_motion(config.procedure.head_motion))
+    duration_s = 2.0
+    result = run_loop(device, config, Mode.FORCE_DOB, True, duration_s, realtime=False)
+    ts = config.simulation.control_period_s
+    assert result.missed == 0 and result.packets["used"] == result.samples - 1
+    assert 0 < result.samples <= (duration_s + config.runtime.end_timeout_s) / ts + 2
+    jitter = result.summary()["jitter_us"]
+    assert all(math.isfinite(value) and value >= 0.0 for value in jitter.values())
+    assert jitter["p50"] <= jitter["p99"] <= jitter["max"]
+    assert 0 <= result.overruns <= result.samples
+    assert 0.0 < result.compute_us["p50"] <= result.compute_us["p99"] <= result.compute_us["max"]
+    assert result.realtime.scheduler == "not requested"
