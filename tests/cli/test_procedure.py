@@ -53,6 +53,9 @@ def test_procedure_json_and_outputs(tmp_path: Path, capsys) -> None:
     )
     assert result["success"] is True and result["final_state"] == "DONE"
     assert {"t_s", "state", "alarm"} == set(result["events"][0])
+    # times are whole control periods, printed as such (0.045, not 0.045000000000000005)
+    for t in [e["t_s"] for e in result["events"]] + [result["duration_s"]]:
+        assert repr(t) == repr(round(t, 3)), t
     detection = result["detections"][0]
     assert detection["fault"] == "spike@4:0.2"
     assert detection["injected_s"] == 4.0 and detection["detected_s"] == pytest.approx(4.0)

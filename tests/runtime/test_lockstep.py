@@ -155,6 +155,7 @@ def test_run_lockstep_from_the_command_line(device_sim, tmp_path: Path) -> None:
     assert summary["samples"] == expected.timeseries.shape[0]
     assert summary["jitter_us"] == {"p50": None, "p99": None, "max": None}
     assert summary["realtime"]["scheduler"] == "not requested (lock-step)"
+    assert all(repr(e["t_s"]) == repr(round(e["t_s"], 3)) for e in summary["events"])
     _, events, _ = read_events(log)
     end = [e for e in events if e[1] == "run" and e[2] == "end"]
     last_t = (expected.timeseries.shape[0] - 1) * config.simulation.control_period_s
