@@ -180,16 +180,21 @@ def progress_bar() -> Progress:
 
 
 FIRST_RUN_S = {
-    "simulation": 25.0,
-    "procedure": 90.0,
-    "batch": 60.0,
-    "design": 40.0,
-    "rig": 30.0,
-    "controller": 45.0,
+    "reproduce": 25.0,
+    "simulate": 20.0,
+    "design": 30.0,
+    "procedure": 85.0,
+    "faults": 90.0,
+    "success-rate": 90.0,
+    "compare": 200.0,
+    "sweep": 60.0,
+    "rig": 20.0,
+    "controller": 40.0,
 }
-"""How long a first run (cold numba cache) of each group of kernels took on this project's
-machine kind (2 cores, AMD EPYC), for the spinner's estimate until this machine has timed one
-itself (``first-run-times.json`` beside the cache)."""
+"""How long each command's first run (cold numba cache) took on this project's machine kind
+(2 cores, AMD EPYC; CPU seconds, which the wall time equals on a quiet machine), for the
+spinner's estimate until this machine has timed one itself (``first-run-times.json`` beside
+the cache)."""
 
 
 @contextmanager

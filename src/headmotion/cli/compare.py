@@ -80,7 +80,7 @@ def compare(
 
     n_modes = len(set(modes or list(Mode)) | {Mode.FORCE_DOB})
     kernels = [run_scenario, run_procedure] if procedures else [run_scenario]
-    with first_run(kernels, "procedure") as note, progress_bar() as progress:
+    with first_run(kernels, "compare") as note, progress_bar() as progress:
         task = progress.add_task(noted("comparing", note), total=len(cases) * n_modes)
         progress.refresh()
 

@@ -49,7 +49,7 @@ def run_design(config: Config) -> dict[str, Any]:
         points = design.stiffness_points * design.damping_points
         progress.update(task, description="robustness map", total=points, completed=0)
         robustness = robustness_map(config, on_point=lambda: progress.advance(task))
-        with first_run([run_scenario], "simulation") as note:
+        with first_run([run_scenario], "design") as note:
             progress.update(
                 task,
                 description=noted("simulator cross-check", note),

@@ -57,7 +57,7 @@ def reproduce(
     fig5_case = (settings.experiment.fig5_frequency_hz, settings.experiment.fig5_amplitude_mm)
     if fig5_case not in settings.experiment.sine_cases:
         total += 3
-    with first_run([run_scenario], "simulation") as note, progress_bar() as progress:
+    with first_run([run_scenario], "reproduce") as note, progress_bar() as progress:
         task = progress.add_task(noted(f"reproducing ({settings.preset})", note), total=total)
         progress.refresh()
 
@@ -140,7 +140,7 @@ def simulate(
         window_start = 0.0
     from headmotion.sim.kernel import run_scenario
 
-    with first_run([run_scenario], "simulation") as note, progress_bar() as progress:
+    with first_run([run_scenario], "simulate") as note, progress_bar() as progress:
         progress.add_task(
             noted(f"simulating {motion.label}, mode {selected.label}", note), total=None
         )

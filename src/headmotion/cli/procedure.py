@@ -174,7 +174,7 @@ def faults(
     motion = parse_head_motion(head_motion or settings.procedure.head_motion)
     from headmotion.sim.procedure import run_procedure_batch
 
-    with first_run([run_procedure_batch], "batch") as note, progress_bar() as progress:
+    with first_run([run_procedure_batch], "faults") as note, progress_bar() as progress:
         task = progress.add_task(noted("fault campaign", note), total=2 * n_runs)
         progress.refresh()
 
@@ -234,7 +234,7 @@ def success_rate(
     total = (len(study_cases(settings)) + 1) * len(MODES) * n_runs
     from headmotion.sim.procedure import run_procedure_batch
 
-    with first_run([run_procedure_batch], "batch") as note, progress_bar() as progress:
+    with first_run([run_procedure_batch], "success-rate") as note, progress_bar() as progress:
         task = progress.add_task(noted("success-rate study", note), total=total)
         progress.refresh()
         results = success_study(

@@ -184,7 +184,7 @@ def sweep(
     kernels = [run_procedure_batch if plan.kind == "procedure" else run_batch]
     try:
         with (
-            first_run(kernels, "batch") as note,
+            first_run(kernels, "sweep") as note,
             _executor(n_workers, scheduler) as executor,
             sweep_progress() as progress,
         ):
