@@ -115,11 +115,10 @@ def replay_commands() -> str:
         np.nan_to_num(force),
         np.isfinite(force).astype(float),
         batch.column("cutter_mm")[:n],
-        lead=SYNC_SAMPLES,
     )
-    result = run_loop(device, config, Mode.FORCE_DOB, False, None, realtime=False)
-    # the loop stops 0.5 s after DONE by the wall clock, so only this prefix is deterministic
-    sent = n - SYNC_SAMPLES - 1
+    # in lock-step the loop keeps no wall clock, so the run and its length are deterministic
+    result = run_loop(device, config, Mode.FORCE_DOB, False, None, realtime=False, lockstep=True)
+    sent = n - SYNC_SAMPLES - 1  # the prefix recorded before issue 15 (a real-time run's)
     assert result.samples - 1 >= sent, (result.samples, sent)
     return sha256(np.ascontiguousarray(device.commands[:sent], dtype=np.float64).tobytes())
 
