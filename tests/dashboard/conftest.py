@@ -81,6 +81,16 @@ class DashboardProcess:
             return self.process.wait()
 
 
+TAB_READY = {"Tune": ".hm-margins-table", "Monitor": ".hm-link", "Results": ".hm-results-message"}
+"""An element each tab shows once the browser has it (the tabs are sent when chosen)."""
+
+
+def open_tab(page: Any, name: str) -> None:
+    """Choose a tab, and wait until its content is in the page."""
+    page.locator(".bk-tab", has_text=name).click()
+    page.wait_for_selector(TAB_READY[name], state="attached")
+
+
 @pytest.fixture(scope="session")
 def artifacts() -> Path:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
@@ -245,12 +255,13 @@ def dashboard(command_outputs: CommandOutputs, telemetry_port: int) -> Iterator[
 
 @pytest.fixture
 def page(browser: Any, dashboard: DashboardProcess) -> Iterator[Any]:
-    """A fresh browser page on the dashboard (a session of its own)."""
+    """A fresh browser page on the dashboard (a session of its own). The browser holds the
+    active tab only (Monitor, as the dashboard is attached): :func:`open_tab` another."""
     context = browser.new_context(viewport={"width": 1400, "height": 1000}, accept_downloads=True)
     tab = context.new_page()
     tab.set_default_timeout(PAGE_TIMEOUT_MS)
     tab.goto(dashboard.url)
-    tab.wait_for_selector(".hm-margins-table[data-revision='1']", state="attached")
+    tab.wait_for_selector(".bk-tab.bk-active")  # the document has come and is drawn
     try:
         yield tab
     finally:

@@ -19,7 +19,7 @@ import pytest
 from headmotion.analysis.design import design_summary
 from headmotion.config import load_config
 from tests.cli.test_paper import run as run_cli
-from tests.dashboard.conftest import UPDATE_TIMEOUT_MS
+from tests.dashboard.conftest import UPDATE_TIMEOUT_MS, open_tab
 from tests.dashboard.test_tune_model import disturbance_to_force_reference
 from tests.reference import independent_blocks, loop_opened_at_reference
 
@@ -34,10 +34,6 @@ LAST_TIME = """() => {
 TIME_LENGTH = (
     """() => window.Bokeh.documents[0].get_model_by_name('hm-time-source').data.t.length"""
 )
-
-
-def open_tab(page: Any, name: str) -> None:
-    page.locator(".bk-tab", has_text=name).click()
 
 
 def revision(page: Any) -> int:

@@ -51,6 +51,26 @@ CSS = """
 .hm-ok { color: #1a7f37; font-weight: 600; }
 .hm-fail { color: #cf222e; font-weight: 600; }
 """
+PAGE = """{% extends base %}
+{% block postamble %}
+<style>
+  .hm-page-header { padding: 8px 10px 4px 10px; font-family: sans-serif; }
+  .hm-page-header h2 { margin: 0; }
+  .hm-page-header div { color: #666; }
+</style>
+{% endblock %}
+{% block contents %}
+<header class="hm-page-header">
+  <h2>headmotion dashboard</h2>
+  <div>base config: {{ base_config | e }}; units mm, N, s, V</div>
+</header>
+{{ embed(roots.app) }}
+{% endblock %}
+"""
+"""The page around the app (a Panel template). Its header is in the HTML the server sends, so
+a page read before its document arrives over the websocket, such as a plain
+``chromium --headless --screenshot``, which shoots at the load event, shows the title, the base
+config and Panel's loading spinner, not a blank page."""
 
 
 LIVE_COLUMNS = {
@@ -657,31 +677,52 @@ def build(
     Returns
     -------
     panel.Column
-        The layout, with the three views as its ``tune``, ``monitor`` and ``results``.
+        The layout, with the three views as its ``tune``, ``monitor`` and ``results``; the
+        page around it is :func:`page`.
     """
     tune = TuneView(tuner)
     monitor = MonitorView(hub, attach, commands)
     browse = ResultsView(results_root or Path.cwd())
+    # dynamic: the browser holds the active tab only. Panel's Tabs otherwise lays every tab out
+    # in one grid cell, the inactive ones hidden but sized, so each tab was as tall as the
+    # tallest (a long Results entry made the Tune tab thousands of pixels too high).
     tabs = pn.Tabs(
         ("Tune", tune.panel()),
         ("Monitor", monitor.panel()),
         ("Results", browse.panel()),
         active=1 if attach else 0,
         sizing_mode="stretch_width",
-        dynamic=False,
+        dynamic=True,
     )
     if pn.state.curdoc is not None and pn.state.curdoc.session_context is not None:
         pn.state.add_periodic_callback(monitor.update, period=MONITOR_REFRESH_MS)
-    header = pn.pane.HTML(
-        "<h2 style='margin:0'>headmotion dashboard</h2>"
-        f"<div style='color:#666'>base config: preset {tuner.preset}"
-        f"{' + ' + str(tuner.path) if tuner.path else ''}; units mm, N, s, V</div>"
-    )
-    layout = pn.Column(header, tabs, sizing_mode="stretch_width")
+    layout = pn.Column(tabs, sizing_mode="stretch_width")
     layout.tune = tune  # type: ignore[attr-defined]  # for tests and the benchmark
     layout.monitor = monitor  # type: ignore[attr-defined]
     layout.results = browse  # type: ignore[attr-defined]
     return layout
+
+
+def page(tuner: Tuner, layout: Any) -> Any:
+    """The page of one browser session: :data:`PAGE` around the app.
+
+    Parameters
+    ----------
+    tuner
+        The base config, named in the header.
+    layout
+        The app, from :func:`build`.
+
+    Returns
+    -------
+    panel.Template
+        The page, served at ``/``.
+    """
+    template = pn.Template(PAGE)
+    base = f"preset {tuner.preset}" + (f" + {tuner.path}" if tuner.path else "")
+    template.add_variable("base_config", base)
+    template.add_panel("app", layout)
+    return template
 
 
 def serve(
@@ -712,11 +753,12 @@ def serve(
     bokeh.server.server.Server
         The server, with the sessions' :class:`TelemetryHub` as its ``hub`` (close it on stop).
     """
-    pn.extension(raw_css=[CSS], notifications=False)
+    # the spinner shows until the session's document has arrived and is drawn
+    pn.extension(raw_css=[CSS], notifications=False, global_loading_spinner=True)
     hub = TelemetryHub()
 
     def app() -> Any:
-        return build(tuner, hub, attach, commands, results_root)
+        return page(tuner, build(tuner, hub, attach, commands, results_root))
 
     server = pn.serve(
         {"/": app},
@@ -727,6 +769,11 @@ def serve(
         start=False,
         title="headmotion dashboard",
         verbose=False,
+        # No keep-alive pings: on loopback there is no proxy to keep a websocket open for, and a
+        # closed page is seen by the read loop. Bokeh's ping drops a connection whose socket has
+        # closed before its handler's on_close runs, and on_close then fails an assertion: the
+        # AssertionError traceback a page left early (a plain chromium --screenshot) gave.
+        keep_alive_milliseconds=0,
     )
     server.hub = hub
     return server
