@@ -41,3 +41,17 @@ def test_a_run_log_shows_its_events(tmp_path: Path) -> None:
     assert [f.kind for f in results.scan(tmp_path)] == ["run log"]
     events = results.read_table(tmp_path / "run" / "events.sqlite")
     assert events["state"].tolist() == ["RETRACT"]
+
+
+def test_the_commands_outputs_come_before_loose_files(tmp_path: Path) -> None:
+    write_sample_outputs(tmp_path)
+    (tmp_path / "run.csv").write_text("t_s,x_mm\n0,0\n")  # headmotion simulate --out run.csv
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "a.md").write_text("# notes\n")
+    labels = [folder.label(tmp_path) for folder in results.scan(tmp_path)]
+    assert labels == [
+        "faults-out (faults)",
+        "reproduce-out (reproduce)",
+        ". (outputs)",
+        "notes (outputs)",
+    ]

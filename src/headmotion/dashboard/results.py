@@ -16,9 +16,10 @@ kind                      marker file, and what else it holds
 ``run log``               ``events.sqlite`` (``headmotion run --log``); its events are shown
 ========================  =====================================================================
 
-Any other folder holding tables or figures is shown as ``outputs``. Only files under the chosen
-root are read, tables are cut to their first :data:`MAX_ROWS` rows, and a sweep's ``chunks/``
-(its partial results) are not listed.
+Any other folder holding tables or figures is shown as ``outputs``, after those the commands
+wrote, so that the entry shown first is a command's output and not, say, a loose ``run.csv``
+beside them. Only files under the chosen root are read, tables are cut to their first
+:data:`MAX_ROWS` rows, and a sweep's ``chunks/`` (its partial results) are not listed.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ MARKERS: tuple[tuple[str, str], ...] = (
     ("design.json", "design"),
     ("events.sqlite", "run log"),
 )
+OTHER = "outputs"
+"""The kind of a folder without a marker that holds files to show."""
 SHOWN = (".md", ".png", ".csv", ".parquet", ".json", ".sqlite")
 SKIP_DIRS = {
     ".git",
@@ -77,12 +80,13 @@ def folder_kind(path: Path) -> str | None:
         if marker in names:
             return kind
     if any(name.endswith(SHOWN) for name in names):
-        return "outputs"
+        return OTHER
     return None
 
 
 def scan(root: str | Path) -> list[ResultFolder]:
-    """Output folders under ``root`` (itself included), depth-first, at most 200.
+    """Output folders under ``root`` (itself included), at most 200: those a command wrote
+    (found by their marker), then the other folders holding files to show, each depth-first.
 
     Raises
     ------
@@ -110,7 +114,7 @@ def scan(root: str | Path) -> list[ResultFolder]:
                     visit(child, depth + 1)
 
     visit(base, 0)
-    return found
+    return sorted(found, key=lambda folder: folder.kind == OTHER)  # stable: depth-first kept
 
 
 def inside(root: Path, path: Path) -> bool:
