@@ -23,7 +23,8 @@ coarser design grid) merged into the ``--config`` of the commands of :data:`OVER
 spec cut to :func:`shrink_spec`'s few scenarios.
 
 **Commands in-process.** ``headmotion`` commands run through :func:`headmotion.cli.main` in
-this process, so the imports and the compiled kernels are shared (numba loads them once);
+this process, so the imports and the compiled kernels are shared (numba loads them once), and
+their figures are built but not drawn (:func:`_figures_built_not_drawn`);
 only the servers (``device-sim`` and ``dashboard``, started in the background on 127.0.0.1
 and stopped, bounded in time) and shell lines (``cat <<EOF``, ``python -c``, ``cp``,
 ``sqlite3``) run as subprocesses. Every documented port is replaced by a free loopback port.
@@ -73,7 +74,7 @@ RUNS = 4
 """``--runs`` (faults, success-rate) at most."""
 SIM_S = 6.0
 """``simulate --duration`` at most (s)."""
-RUN_S = 2.0
+RUN_S = 4.0
 """``run --duration`` at most (s of device time, in lock-step)."""
 COMPARE_CASE = "sine:0.2:1"
 """The one case of a ``compare`` the document runs on every case."""
@@ -355,6 +356,12 @@ def invoke(argv: list[str], cwd: Path) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
+def head_motion_file(argv: list[str]) -> bool:
+    """Whether the command's head motion is a CSV record (its length is the run's)."""
+    spec = argv[argv.index("--head-motion") + 1] if "--head-motion" in argv else ""
+    return spec.endswith(".csv")
+
+
 def merge(base: dict[str, Any], overlay: dict[str, Any]) -> dict[str, Any]:
     merged = dict(base)
     for key, value in overlay.items():
@@ -530,6 +537,8 @@ class Reader:
                 continue
             out.append(token)
             index += 1
+        if name == "simulate" and "--duration" not in out and not head_motion_file(out):
+            out += ["--duration", f"{SIM_S:g}"]  # a physio or noise motion lasts 600 s
         if words and words[0] in OVERLAID and "--config" in options and "--config" not in out:
             out += ["--config", self.small_config(None)]
         if name == "compare" and "--case" not in out:
@@ -744,6 +753,30 @@ def environment() -> dict[str, str]:
     return env
 
 
+PNG_1X1 = bytes.fromhex(
+    "89504e470d0a1a0a0000000d49484452000000010000000108060000001f15c489"
+    "0000000b49444154789c6360000200000500017a5eab3f0000000049454e44ae426082"
+)
+"""A valid 1 x 1 PNG."""
+
+
+@pytest.fixture(autouse=True)
+def _figures_built_not_drawn(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every figure is built, but ``savefig`` writes a 1-pixel PNG instead of drawing it: a
+    third of the commands' time. tests/cli write every figure for real."""
+    if FULL:
+        return
+    import matplotlib.figure
+
+    def savefig(self: Any, fname: Any, *args: Any, **kwargs: Any) -> None:
+        if hasattr(fname, "write"):
+            fname.write(PNG_1X1)
+        else:
+            Path(fname).write_bytes(PNG_1X1)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", savefig)
+
+
 def prepare(folder: Path) -> None:
     """What the repository's root holds for a reader: examples/ and docs/img/."""
     shutil.copytree(ROOT / "examples", folder / "examples")
@@ -773,3 +806,103 @@ def test_every_documented_command_runs_as_written(
         reader.stop_all()
         print("\n".join(reader.lines))
     assert not reader.failures, "\n".join(reader.failures)
+
+
+# -- the modes, as the help and the documents list them -------------------------------------
+
+MODE_COMMANDS = {
+    "simulate": ["simulate", "--head-motion", "sine:0.1:1"],
+    "compare": ["compare"],
+    "procedure": ["procedure"],
+    "faults": ["faults", "--runs", "1"],
+    "run": ["run", "--device", "udp://127.0.0.1:9", "--procedure", "--no-telemetry"],
+}
+"""Every command with ``--mode``, and what else it needs to get as far as reading it."""
+DOCUMENTED_MODES = (
+    ("README.md", "`--mode` is `none`", "simulate"),
+    ("docs/simulate.md", "- `--mode`:", "simulate"),
+    ("docs/procedure.md", "- `--mode`:", "procedure"),
+    ("docs/runtime.md", "(`--mode`, `force+dob` by", "run"),
+    ("docs/dashboard.md", "The **mode** is any of the cascade's", "simulate"),
+    ("docs/sweeps.md", "- `mode`: a compensation mode", "simulate"),
+)
+"""Where a document lists the modes (or names the default) of a command's ``--mode``: the
+paragraph (or list item) starting at the text."""
+BACKTICKED_MODE = re.compile(r"`(none|force(?:\+[a-z0-9]+)*)`")
+
+
+def accepted_modes(command: str) -> list[str]:
+    """The modes ``headmotion COMMAND`` accepts, as its own refusal of an unknown one lists
+    them."""
+    code, _, err = invoke([*MODE_COMMANDS[command], "--mode", "bogus"], ROOT)
+    assert code == 2, err
+    allowed = re.search(r"\(allowed: ([^)]*)\)", err)
+    assert allowed, err
+    return allowed.group(1).split(", ")
+
+
+def paragraph(text: str, anchor: str) -> str:
+    """The paragraph or list item of ``text`` that starts with the line holding ``anchor``."""
+    at = text.index(anchor)
+    start = text.rfind("\n", 0, at) + 1
+    end = len(text)
+    for stop in ("\n\n", "\n- ", "\n|"):
+        found = text.find(stop, at)
+        if found != -1:
+            end = min(end, found)
+    return text[start:end]
+
+
+def test_every_mode_command_accepts_the_cascades_modes() -> None:
+    from headmotion.control.cascade import MODE_LABELS, Mode
+
+    every = list(MODE_LABELS.values())
+    compensating = [label for mode, label in MODE_LABELS.items() if mode != Mode.NONE]
+    for command in MODE_COMMANDS:
+        assert accepted_modes(command) in (every, compensating), command
+    modes = {name for name in ("simulate", "compare") if accepted_modes(name) == every}
+    assert modes == {"simulate", "compare"}  # the stage held (none) is a mode of a simulation
+
+
+OLD_SIMULATE_HELP = "none, force or force+dob."
+"""simulate's --mode help before issue 14 (branch issue-14a lists every mode from MODE_LABELS)."""
+
+
+def test_the_help_lists_the_modes_the_command_accepts() -> None:
+    if options_of(command_of(["simulate"])[0])["--mode"].help == OLD_SIMULATE_HELP:
+        pytest.xfail("pending: simulate --help lists 3 of the 7 modes until issue-14a is merged")
+    for command in MODE_COMMANDS:
+        option = options_of(command_of([command])[0])["--mode"]
+        listed = MODE_TOKEN.findall(option.help or "")
+        if listed:  # compare's help says "default: every mode" and lists none
+            assert listed == accepted_modes(command), (command, option.help)
+
+
+def test_the_documents_list_the_modes_the_cli_accepts() -> None:
+    for doc, anchor, command in DOCUMENTED_MODES:
+        text = paragraph((ROOT / doc).read_text(encoding="utf-8"), anchor)
+        listed = list(dict.fromkeys(BACKTICKED_MODE.findall(text)))
+        accepted = accepted_modes(command)
+        if len(listed) > 1:
+            assert sorted(listed) == sorted(accepted), (doc, anchor, listed, accepted)
+        default = re.search(r"`([^`]+)`(?:\s+\(default\)|\s+by\s+default)", text)
+        if default:
+            option = options_of(command_of([command])[0])["--mode"]
+            assert default.group(1) == option.default, (doc, anchor, option.default)
+
+
+def test_every_list_of_modes_in_the_documents_is_checked() -> None:
+    """A new paragraph listing modes is added to :data:`DOCUMENTED_MODES` (tables, one mode a
+    row, are not lists)."""
+    checked = {(doc, anchor) for doc, anchor, _ in DOCUMENTED_MODES}
+    for path in DOCUMENTS:
+        doc = path.relative_to(ROOT).as_posix()
+        text = path.read_text(encoding="utf-8")
+        for block in re.split(r"\n\s*\n|\n(?=- )", text):
+            if block.lstrip().startswith("|") or "```" in block:
+                continue
+            if len(set(BACKTICKED_MODE.findall(block))) < 3:
+                continue
+            if not re.search(r"`--mode`|\*\*mode\*\*|`mode`", block):
+                continue
+            assert any(d == doc and a in block for d, a in checked), (doc, block[:200])
