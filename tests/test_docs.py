@@ -505,7 +505,7 @@ class Reader:
         command, words = command_of(argv)
         options = options_of(command)
         name = " ".join(words)
-        if words and words[0] in RUNTIME_COMMANDS:
+        if words and words[0] in RUNTIME_COMMANDS and "--lockstep" not in argv:
             argv.append("--lockstep")
         if name == "run":
             for option in ("--telemetry", "--commands"):
