@@ -17,7 +17,7 @@ listed in the test's output.
 
 **Small sizes** (:func:`shrink`; ``HEADMOTION_DOCS_FULL=1`` runs everything as written):
 ``--runs`` at most :data:`RUNS`, ``simulate --duration`` at most :data:`SIM_S` s, ``run
---duration`` at most :data:`RUN_S` s, the config overlay :data:`SMALL_CONFIG` (shorter runs, a
+--duration`` at most :data:`RUN_S` s, a membrane excitation of :data:`EXCITE_S` s, the config overlay :data:`SMALL_CONFIG` (shorter runs, a
 coarser design grid) merged into the ``--config`` of the commands of :data:`OVERLAID`,
 ``compare`` on one case (:data:`COMPARE_CASE`) unless the document names cases, and every sweep
 spec cut to :func:`shrink_spec`'s few scenarios.
@@ -76,6 +76,8 @@ SIM_S = 6.0
 """``simulate --duration`` at most (s)."""
 RUN_S = 4.0
 """``run --duration`` at most (s of device time, in lock-step)."""
+EXCITE_S = 20.0
+"""A membrane excitation (``excite`` without ``--target stage``) lasts this long (s)."""
 COMPARE_CASE = "sine:0.2:1"
 """The one case of a ``compare`` the document runs on every case."""
 SMALL_CONFIG: dict[str, dict[str, Any]] = {
@@ -100,6 +102,9 @@ START_TIMEOUT_S = 300.0
 """A server's start (it may compile the rig or the simulator with a cold cache)."""
 STOP_TIMEOUT_S = 15.0
 SHELL_TIMEOUT_S = 120.0
+DOCUMENT_TIMEOUT_S = 1200
+"""pytest-timeout's limit for one document: with a cold numba cache the first document a
+worker reads compiles most kernels (README.md took 497 s so on a 2-core VM at load 6-7)."""
 
 SHELL_COMMANDS = {"cat", "printf", "python", "cp", "sqlite3", "echo", "mkdir"}
 SKIPPED_COMMANDS = {
@@ -537,6 +542,8 @@ class Reader:
                 continue
             out.append(token)
             index += 1
+        if name == "excite" and "--duration" not in out and "stage" not in out:
+            out += ["--duration", f"{EXCITE_S:g}"]  # the membrane's chirp lasts 60 s
         if name == "simulate" and "--duration" not in out and not head_motion_file(out):
             out += ["--duration", f"{SIM_S:g}"]  # a physio or noise motion lasts 600 s
         if words and words[0] in OVERLAID and "--config" in options and "--config" not in out:
@@ -790,6 +797,7 @@ def has_steps(path: Path) -> bool:
         return True
 
 
+@pytest.mark.timeout(DOCUMENT_TIMEOUT_S)
 @pytest.mark.parametrize(
     "path", [p for p in DOCUMENTS if has_steps(p)], ids=lambda p: p.relative_to(ROOT).as_posix()
 )
