@@ -4,34 +4,38 @@ an error (with the message it shows).
 
 Each document is read as a newcomer reads it. Its shell blocks run in order, in a folder of
 its own that holds what the repository's root would (a copy of ``examples/`` and an empty
-``docs/img/``), so the files a command needs are those the earlier commands and blocks of the
-same document wrote; a ``toml`` block whose first line is ``# NAME.toml`` is written as that
-file. ``$ headmotion ...`` lines in output blocks are run too: when the output shown is an
-error, the command must exit 2 with that one line (``...`` in the document stands for any
-text), and the file it complains about is written for that command alone from
-:data:`ERROR_FILES` (the document shows only the message). A usage line (``[--opt VALUE]``,
-``a|b``, ``FILE``) is not run: its options must exist and a literal value shown in brackets must
-be the default (:func:`check_synopsis`). Commands that cannot run here (a cluster, another
-host, a real-time kernel, the test command itself) are skipped, each with its reason, and
-listed in the test's output.
+``docs/img/``; the repository is never written), so the files a command needs are those the
+earlier commands and blocks of the same document wrote. A ``toml`` block whose first line is
+``# NAME.toml`` is written as that file, and so is a file the reader gets from elsewhere and
+the document shows (:data:`SHOWN_FILES`: the dashboard's Export). ``$ headmotion ...`` lines
+in output blocks are run too: when the output shown is an error, the command must exit 2 with
+that one line (``...`` in the document stands for any text), and the file it complains about
+is written for that command alone from :data:`ERROR_FILES` (the document shows only the
+message). Output redirected to a ``.toml`` file must be a config ``--config`` takes. A usage
+line (``[--opt VALUE]``, ``a|b``, ``FILE``) is not run: its options must exist and a number
+shown in brackets must be the default (:func:`check_synopsis`). Commands that cannot run here
+(a cluster, another host, a real-time kernel, the test command itself) are skipped, each with
+its reason, and every step is listed in the test's output.
 
-**Small sizes** (:func:`shrink`; ``HEADMOTION_DOCS_FULL=1`` runs everything as written):
-``--runs`` at most :data:`RUNS`, ``simulate --duration`` at most :data:`SIM_S` s, ``run
---duration`` at most :data:`RUN_S` s, a membrane excitation of :data:`EXCITE_S` s, the config overlay :data:`SMALL_CONFIG` (shorter runs, a
-coarser design grid) merged into the ``--config`` of the commands of :data:`OVERLAID`,
-``compare`` on one case (:data:`COMPARE_CASE`) unless the document names cases, and every sweep
-spec cut to :func:`shrink_spec`'s few scenarios.
+**Small sizes** (:meth:`Reader.shrink`; ``HEADMOTION_DOCS_FULL=1`` runs everything as written):
+``--runs`` at most :data:`RUNS`, ``simulate`` for at most :data:`SIM_S` s, ``run --duration``
+at most :data:`RUN_S` s, a membrane excitation of :data:`EXCITE_S` s, the config overlay
+:data:`SMALL_CONFIG` (shorter runs, a coarser design grid) merged into the ``--config`` of the
+commands of :data:`OVERLAID`, ``compare`` on one case (:data:`COMPARE_CASE`) unless the
+document names cases, and every sweep spec cut to a few scenarios (:func:`shrink_spec`).
 
 **Commands in-process.** ``headmotion`` commands run through :func:`headmotion.cli.main` in
 this process, so the imports and the compiled kernels are shared (numba loads them once), and
-their figures are built but not drawn (:func:`_figures_built_not_drawn`);
-only the servers (``device-sim`` and ``dashboard``, started in the background on 127.0.0.1
-and stopped, bounded in time) and shell lines (``cat <<EOF``, ``python -c``, ``cp``,
-``sqlite3``) run as subprocesses. Every documented port is replaced by a free loopback port.
+their figures are built but not drawn (:func:`_figures_built_not_drawn`). Only the servers
+(``device-sim`` and ``dashboard``, started in the background on 127.0.0.1 and stopped, bounded
+in time) and shell lines (``cat <<EOF``, ``python -c``, ``cp``, ``sqlite3``) run as
+subprocesses. Every documented port is replaced by a free loopback port.
 
 **The runtime in lock-step.** ``device-sim`` and ``run`` get ``--lockstep``
 (:data:`RUNTIME_COMMANDS`), so that no command depends on the host keeping 1 ms deadlines.
-Without lock-step in the CLI they are skipped as pending, with the steps that read their logs.
+Without lock-step in the CLI (:data:`LOCKSTEP`) they are reported as pending, with the steps
+that read their logs; so is ``design tune-pid > FILE.toml`` until tune-pid writes TOML there
+(:data:`TUNE_PID_TOML`).
 """
 
 from __future__ import annotations
