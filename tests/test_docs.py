@@ -33,9 +33,6 @@ subprocesses. Every documented port is replaced by a free loopback port.
 
 **The runtime in lock-step.** ``device-sim`` and ``run`` get ``--lockstep``
 (:data:`RUNTIME_COMMANDS`), so that no command depends on the host keeping 1 ms deadlines.
-Without lock-step in the CLI (:data:`LOCKSTEP`) they are reported as pending, with the steps
-that read their logs; so is ``design tune-pid > FILE.toml`` until tune-pid writes TOML there
-(:data:`TUNE_PID_TOML`).
 """
 
 from __future__ import annotations
@@ -330,18 +327,6 @@ def options_of(command: Any) -> dict[str, Any]:
     }
 
 
-def has_option(words: list[str], option: str) -> bool:
-    command, _ = command_of(words)
-    return option in options_of(command)
-
-
-LOCKSTEP = has_option(["run"], "--lockstep") and has_option(["device-sim"], "--lockstep")
-"""Whether the CLI has the lock-step mode the runtime commands run in (issue 14)."""
-TUNE_PID_TOML = has_option(["design", "tune-pid"], "--out")
-"""Whether ``design tune-pid`` writes TOML when its output is not a terminal (issue 14, with
-its ``--out``): until then ``tune-pid > pid.toml`` writes tables, not a config."""
-
-
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind(("127.0.0.1", 0))
@@ -473,7 +458,6 @@ class Reader:
     env: dict[str, str]
     ports: dict[str, str] = field(default_factory=dict)
     servers: dict[str, Server] = field(default_factory=dict)
-    pending_logs: list[str] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
     lines: list[str] = field(default_factory=list)
 
@@ -579,10 +563,6 @@ class Reader:
             (self.folder / step.message).write_text(step.text)
             self.note(step, f"-> {step.message}")
             return
-        if any(log in step.text for log in self.pending_logs):
-            self.note(step, "pending")
-            self.lines.append(f"{'':8} {'':28} (reads the log of a run that is pending)")
-            return
         if step.kind == "shell":
             self.shell(step, step.text)
             return
@@ -615,13 +595,6 @@ class Reader:
             at = tokens.index(">")
             tokens, redirect = tokens[:at], tokens[at + 1]
         words = command_of(tokens)[1]
-        if words and words[0] in RUNTIME_COMMANDS and not LOCKSTEP:
-            log = tokens[tokens.index("--log") + 1] if "--log" in tokens else None
-            if log:
-                self.pending_logs.append(log)
-            self.note(step, "pending")
-            self.lines.append(f"{'':8} {'':28} (runs in lock-step once run --lockstep exists)")
-            return
         argv = tokens if step.expect else self.shrink(tokens)
         if words and words[0] in SERVERS:
             self.serve(step, argv)
@@ -648,10 +621,6 @@ class Reader:
             (self.folder / redirect).write_text(out)
             if redirect.endswith(".toml"):  # the documents call these config fragments
                 problem = config_problem(self.folder / redirect)
-                if problem and words == ["design", "tune-pid"] and not TUNE_PID_TOML:
-                    self.note(step, "pending")
-                    self.lines.append(f"{'':8} {'':28} (tune-pid > FILE writes TOML: issue 14)")
-                    return
                 if problem:
                     self.fail(step, f"{redirect} is not a config: {problem}")
                     return
@@ -876,13 +845,7 @@ def test_every_mode_command_accepts_the_cascades_modes() -> None:
     assert modes == {"simulate", "compare"}  # the stage held (none) is a mode of a simulation
 
 
-OLD_SIMULATE_HELP = "none, force or force+dob."
-"""simulate's --mode help before issue 14 (branch issue-14a lists every mode from MODE_LABELS)."""
-
-
 def test_the_help_lists_the_modes_the_command_accepts() -> None:
-    if options_of(command_of(["simulate"])[0])["--mode"].help == OLD_SIMULATE_HELP:
-        pytest.xfail("pending: simulate --help lists 3 of the 7 modes until issue-14a is merged")
     for command in MODE_COMMANDS:
         option = options_of(command_of([command])[0])["--mode"]
         listed = MODE_TOKEN.findall(option.help or "")
