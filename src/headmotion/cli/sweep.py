@@ -24,7 +24,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from headmotion.cli.app import JsonOption, app, stderr, stdout_console
+from headmotion.cli.app import INTEGER, JsonOption, app, first_run, noted, stderr, stdout_console
 from headmotion.errors import UserError
 
 
@@ -124,7 +124,11 @@ def _worst_table(summary: dict[str, Any], swept: list[str]) -> Table | None:
     table = Table(title=f"Worst cases (by {metric})", title_justify="left")
     columns = ["scenario", "seed", *swept, *([metric] if metric else []), "success"]
     for column in columns:
-        table.add_column(column)
+        numeric = all(
+            isinstance(row.get(column), int | float) and not isinstance(row.get(column), bool)
+            for row in worst[:10]
+        )
+        table.add_column(column, justify="right" if numeric else "left")
     for row in worst[:10]:
         cells = []
         for column in columns:
@@ -139,7 +143,9 @@ def sweep(
     spec: Annotated[Path, typer.Argument(help="The sweep spec (TOML).", dir_okay=False)],
     workers: Annotated[
         str | None,
-        typer.Option("--workers", help="Run on a Dask LocalCluster of N worker processes."),
+        typer.Option(
+            "--workers", help="Run on a Dask LocalCluster of N worker processes.", metavar=INTEGER
+        ),
     ] = None,
     scheduler: Annotated[
         str | None,
@@ -153,7 +159,11 @@ def sweep(
     ] = False,
     chunk_size: Annotated[
         str | None,
-        typer.Option("--chunk-size", help="Scenarios per chunk (default: sweep.chunk_size)."),
+        typer.Option(
+            "--chunk-size",
+            help="Scenarios per chunk (default: sweep.chunk_size).",
+            metavar=INTEGER,
+        ),
     ] = None,
     json_output: JsonOption = False,
 ) -> None:
@@ -168,16 +178,29 @@ def sweep(
         raise UserError("--workers and --scheduler: give one of them (or neither, to run here)")
     plan = load_spec(spec)  # every spec error is reported here, before any work
     check_out_dir(plan, out, size, resume)
+    from headmotion.sim.kernel import run_batch
+    from headmotion.sim.procedure import run_procedure_batch
+
+    kernels = [run_procedure_batch if plan.kind == "procedure" else run_batch]
     try:
-        with _executor(n_workers, scheduler) as executor, sweep_progress() as progress:
+        with (
+            first_run(kernels, "sweep") as note,
+            _executor(n_workers, scheduler) as executor,
+            sweep_progress() as progress,
+        ):
             tasks: list[TaskID] = []
+            first: list[int] = []
 
             def advance(done: int, total: int) -> None:
                 # the task starts at the scenarios already on disk, so a resumed sweep's
                 # rate and time left count only the scenarios computed now
+                label = f"sweep, {executor.description}"
                 if not tasks:
-                    label = f"sweep, {executor.description}"
-                    tasks.append(progress.add_task(label, total=total, completed=done))
+                    first.append(done)
+                    tasks.append(progress.add_task(noted(label, note), total=total, completed=done))
+                    progress.refresh()
+                elif done > first[0]:  # a chunk is done: the kernels are compiled
+                    progress.update(tasks[0], description=label)
                 progress.update(tasks[0], completed=done, total=total)
 
             outcome = run_sweep(plan, out, executor, size, resume, on_progress=advance)

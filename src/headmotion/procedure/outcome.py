@@ -177,6 +177,26 @@ class ProcedureEvent:
         return {"t_s": self.t_s, "state": self.state, "alarm": self.alarm}
 
 
+def step_time(steps: float, ts: float) -> float:
+    """The time of ``steps`` control periods of ``ts`` s, as the nearest double to the decimal.
+
+    Parameters
+    ----------
+    steps
+        A count of control periods.
+    ts
+        The control period, s.
+
+    Returns
+    -------
+    float
+        ``steps / rate`` for a whole rate in Hz, so 45 periods of 1 ms are 0.045 s, not the
+        0.045000000000000005 that ``45 * 0.001`` gives; ``steps * ts`` otherwise.
+    """
+    rate = round(1.0 / ts)
+    return steps / rate if rate * ts == 1.0 else steps * ts
+
+
 def reason_text(code: int, cause: int) -> str:
     """Why a procedure ended, in words.
 
@@ -269,7 +289,7 @@ def events_from_rows(rows: NDArray[np.float64], control_period_s: float) -> list
     """
     return [
         ProcedureEvent(
-            float(row[EVENT.step]) * control_period_s,
+            step_time(float(row[EVENT.step]), control_period_s),
             state_name(int(row[EVENT.procedure_state]), int(row[EVENT.supervisor_state])),
             ",".join(sup.alarm_names(int(row[EVENT.alarms]))),
         )
@@ -301,7 +321,7 @@ def step_spans(
     for row in rows:
         letter = steps.STEP_LETTERS[int(row[EVENT.procedure_state])]
         if letter and int(row[EVENT.supervisor_state]) == sup.ARMED:
-            starts.setdefault(letter, float(row[EVENT.step]) * control_period_s)
+            starts.setdefault(letter, step_time(float(row[EVENT.step]), control_period_s))
     letters = sorted(starts)
     spans = {}
     for i, letter in enumerate(letters):

@@ -198,6 +198,10 @@ class UdpDevice(Device):
         Shared key: every packet then carries an HMAC-SHA256 tag, checked on receipt.
     answer_timeout_s
         How long to wait for the device to answer the HELLO.
+    lockstep
+        Pair in lock-step (the HELLO's :data:`~headmotion.runtime.protocol.LOCKSTEP` flag):
+        the device advances one period per command, with no clock. A device in the other mode
+        is refused with one line.
     """
 
     def __init__(
@@ -207,8 +211,10 @@ class UdpDevice(Device):
         bind: str = "127.0.0.1",
         key: bytes | None = None,
         answer_timeout_s: float = 2.0,
+        lockstep: bool = False,
     ) -> None:
         super().__init__(control_period_s)
+        self.lockstep = lockstep
         self.address = address
         self.bind = bind
         self.key = key
@@ -270,11 +276,21 @@ class UdpDevice(Device):
             raise DeviceError(f"{self.url}: cannot open a socket to it ({exc.strerror})") from None
         period_ns = round(self.control_period_s * 1e9)
         give_up = time.monotonic_ns() + round(self.answer_timeout_s * 1e9)
+        flags = wire.LOCKSTEP if self.lockstep else 0
         while time.monotonic_ns() < give_up:
-            self._send(int(wire.encode_hello(self._tx, 0, self._now(), period_ns)))
+            self._send(int(wire.encode_hello(self._tx, flags, self._now(), period_ns)))
             wait_until = min(give_up, time.monotonic_ns() + 100_000_000)
             while (n := self._receive(wait_until)) >= 0:
                 if self._decode(n) == wire.OK and self._fields[FIELD.kind] == wire.HELLO:
+                    device_lockstep = bool(int(self._fields[FIELD.seq]) & wire.LOCKSTEP)
+                    if device_lockstep != self.lockstep:
+                        raise DeviceError(
+                            f"{self.url} is in lock-step (headmotion device-sim --lockstep): "
+                            "give run --lockstep too"
+                            if device_lockstep
+                            else f"{self.url} runs in real time: run --lockstep needs "
+                            "headmotion device-sim --lockstep"
+                        )
                     self._paired = True
                     return
         raise DeviceError(

@@ -16,8 +16,10 @@ came a whole period late: the drive held the previous command through the ticks 
 is answered with the next SAMPLE.
 
 * **Pairing.** The first valid HELLO pairs the device with its sender; datagrams from any other
-  address are counted (``unknown_peer``) and ignored. After its watchdog has tripped the device
-  accepts a HELLO from a new controller.
+  address are counted (``unknown_peer``) and ignored. After its watchdog has tripped, or when
+  the paired controller never enabled the drive and has been silent for
+  ``runtime.silence_timeout_s`` (a start that failed), the device accepts a HELLO from a new
+  controller.
 * **Commands** must come from the paired peer, carry the key's tag when a key is set, and hold a
   finite voltage within the stage's command limit; any other is counted and not applied.
 * **Watchdog.** Armed by the first valid command that enables the drive; with no valid
@@ -28,9 +30,22 @@ is answered with the next SAMPLE.
 * **Faults** (``--fault``) are injected here, on the device side: the sensor faults, the
   stall and the startle by the rig itself, a dropout as a force sample flagged missing, and an
   overrun as samples not sent for that long.
+* **Sessions.** Each pairing starts a fresh rig (at rest, the head motion and the noise from
+  their start) and a fresh clock, so one session never inherits another's position or time.
+* **Lock-step** (``lockstep``): for development without real-time guarantees, every valid
+  COMMAND advances the rig exactly one period and is answered, however long it took to come;
+  the rig's time stands still between commands, so no period is missed. An overrun fault holds
+  the command through the periods whose samples are not sent and answers with the next one,
+  whose time shows the gap, as the batch simulator skips the controller's samples. The watchdog
+  waits for ``runtime.silence_timeout_s`` (a slow controller only slows the rig); a controller
+  silent that long has gone, and the drive retracts on the rig's own clock as in real time. A
+  controller in lock-step against this rig computes the batch simulator's commands bit for bit
+  (:func:`headmotion.sim.procedure.simulate_procedure`). The HELLO's seq says the mode
+  (:data:`~headmotion.runtime.protocol.LOCKSTEP`); a controller in the other mode gets an
+  answer but no pairing.
 
 Everything it reports goes to stdout as one JSON object per line (``"event"``: listening,
-paired, watchdog, retracted, summary).
+paired, refused, watchdog, retracted, summary).
 """
 
 from __future__ import annotations
@@ -121,6 +136,8 @@ class DeviceSim:
         Where the JSON event lines go.
     spin
         Poll the socket instead of sleeping in it (a busy core, answers within microseconds).
+    lockstep
+        Advance one period per command, with no clock and no watchdog (see the module notes).
     """
 
     def __init__(
@@ -134,10 +151,13 @@ class DeviceSim:
         seed: int | None = None,
         report: Callable[[dict[str, Any]], None] = print_json,
         spin: bool = False,
+        lockstep: bool = False,
     ) -> None:
         self.config = config
         self.spin = spin
-        self.rig, self.noise_key = device_plant(config, head_motion, fault_list, seed)
+        self.lockstep = lockstep
+        self.fresh_rig, self.noise_key = device_plant(config, head_motion, fault_list, seed)
+        self.rig = self._fresh()
         self.key = key
         self.report = report
         self.period_ns = round(config.simulation.control_period_s * 1e9)
@@ -165,9 +185,16 @@ class DeviceSim:
         self.hold_until = -1
         self.k = 0
         self.trip_position = math.nan
+        self.trip_k = 0
         self.retracted = False
         self.start_ns = time.monotonic_ns()
+        self.sessions = 0
+        self.refused_pairings = 0
         self._warm_up()
+
+    def _fresh(self) -> PlantArrays:
+        """A copy of the plant at rest, as built: what each session starts from."""
+        return self.fresh_rig._replace(state=self.fresh_rig.state.copy())
 
     def _warm_up(self) -> None:
         """Compile (or load) the plant before listening, on copies: the first period is on
@@ -241,9 +268,11 @@ class DeviceSim:
                 self.counts.count_status(status)
                 continue
             kind = int(self._fields[FIELD.kind])
-            if self.peer is None or (self.tripped and kind == wire.HELLO and address != self.peer):
+            if self.peer is None or (
+                kind == wire.HELLO and address != self.peer and self._may_pair_again()
+            ):
                 if kind == wire.HELLO:
-                    self._pair(address)
+                    self._pair(address, int(self._fields[FIELD.seq]))
                 else:
                     self.counts.unknown_peer += 1
                 continue
@@ -257,20 +286,72 @@ class DeviceSim:
             else:
                 self.counts.malformed += 1
 
-    def _pair(self, address: tuple[str, int]) -> None:
+    @property
+    def watchdog_ns(self) -> int:
+        """How long the controller may be silent once the drive is enabled: in real time
+        ``runtime.watchdog_ms``; in lock-step, where a slow controller only slows the rig,
+        ``runtime.silence_timeout_s``."""
+        if self.lockstep:
+            return round(self.config.runtime.silence_timeout_s * 1e9)
+        return round(self.config.runtime.watchdog_ms * 1e6)
+
+    def _may_pair_again(self) -> bool:
+        """Whether a HELLO from a new controller may end the session: in lock-step always;
+        in real time once the watchdog has tripped, or when the paired controller never
+        enabled the drive and has been silent for ``runtime.silence_timeout_s``, after which
+        a runtime takes a silent device for gone (a start that failed must not keep the
+        device from the next)."""
+        if self.lockstep or self.tripped:
+            return True
+        silent_ns = time.monotonic_ns() - self.last_valid_ns
+        return not self.commanded and silent_ns > self.config.runtime.silence_timeout_s * 1e9
+
+    def _pair(self, address: tuple[str, int], session_flags: int) -> None:
+        if bool(session_flags & wire.LOCKSTEP) != self.lockstep:
+            # the controller runs in the other mode: it is told this one, and not paired
+            self.refused_pairings += 1
+            self.report(
+                {
+                    "event": "refused",
+                    "peer": f"{address[0]}:{address[1]}",
+                    "reason": "the controller is in real time and this device in lock-step"
+                    if self.lockstep
+                    else "the controller is in lock-step and this device in real time",
+                }
+            )
+            peer, self.peer = self.peer, address
+            self._answer_hello()
+            self.peer = peer
+            return
         self.peer = address
         self.tripped = False
         self.commanded = False
         self.retracted = False
         self.schedule_ns = 0
+        # a fresh session: the rig at rest and the clock from zero
+        self.rig = self._fresh()
+        self.k = 0
+        self.hold_until = -1
+        self.applied = self.command = 0.0
+        self.enable = False
+        self.cutter_target = self.config.cutter.in_tube_mm
+        self.last_seq = 0
+        self.start_ns = time.monotonic_ns()
+        self.sessions += 1
         self.last_valid_ns = time.monotonic_ns()
         self.report(
-            {"event": "paired", "peer": f"{address[0]}:{address[1]}", "t_s": self._now() * 1e-9}
+            {
+                "event": "paired",
+                "peer": f"{address[0]}:{address[1]}",
+                "t_s": self._now() * 1e-9,
+                "lockstep": self.lockstep,
+            }
         )
         self._answer_hello()
 
     def _answer_hello(self) -> None:
-        self._send(int(wire.encode_hello(self._tx, 0, self._now(), self.period_ns)))
+        flags = wire.LOCKSTEP if self.lockstep else 0
+        self._send(int(wire.encode_hello(self._tx, flags, self._now(), self.period_ns)))
 
     def _take_command(self) -> None:
         stage_v = float(self._fields[FIELD.a])
@@ -290,7 +371,34 @@ class DeviceSim:
         self.last_valid_ns = now
         self.commanded = self.commanded or self.enable  # armed once the drive is enabled
         self.last_seq = int(self._fields[FIELD.seq])
-        self._answer(now)
+        if self.lockstep:
+            self._answer_lockstep()
+        else:
+            self._answer(now)
+
+    def _answer_lockstep(self) -> None:
+        """Advance the rig one period with the command and answer with the next sample.
+
+        A sample an overrun fault holds back is not sent: the drive keeps the command through
+        it, and the answer is the first sample after the hold (its time shows the gap), as the
+        batch simulator runs the held periods without the controller.
+        """
+        while True:
+            if self.k >= self.hold_until:
+                late = int(
+                    fault_kinds.late_steps(
+                        self.rig.params,
+                        self.k,
+                        self.config.simulation.control_period_s,
+                        plant.PARAMS.faults,
+                    )
+                )
+                if late > 0:
+                    self.hold_until = self.k + late
+            self._period((self.command if self.enable else 0.0) if self.k > 0 else 0.0)
+            if self.k - 1 >= self.hold_until:
+                break
+        self._reply(self.last_seq, False)
 
     def _answer(self, now: int) -> None:
         """Advance the rig one period and answer with a sample.
@@ -326,11 +434,12 @@ class DeviceSim:
 
     def _drive(self, position: float, now_ns: int) -> float:
         """The command applied this period: the controller's, or the watchdog's retract."""
-        watchdog_ns = self.config.runtime.watchdog_ms * 1e6
+        watchdog_ns = self.watchdog_ns
         armed = self.commanded and not self.tripped
         if armed and now_ns - self.last_valid_ns > watchdog_ns:
             self.tripped = True
             self.trip_position = position
+            self.trip_k = self.k
             self.report(
                 {
                     "event": "watchdog",
@@ -350,6 +459,7 @@ class DeviceSim:
                     "event": "retracted",
                     "t_s": self._now() * 1e-9,
                     "since_trip_ms": (now_ns - self.last_valid_ns) * 1e-6,
+                    "periods_since_trip": self.k - self.trip_k,  # on the rig's own clock
                     "position_mm": position,
                 }
             )
@@ -422,9 +532,21 @@ class DeviceSim:
     def _serve(self, duration_s: float | None) -> dict[str, Any]:
         self.report({"event": "listening", "port": self.port})
         end = None if duration_s is None else time.monotonic_ns() + round(duration_s * 1e9)
-        watchdog_ns = round(self.config.runtime.watchdog_ms * 1e6)
+        watchdog_ns = self.watchdog_ns
         next_tick = time.monotonic_ns()
         while not self.stop.is_set() and (end is None or time.monotonic_ns() < end):
+            if self.lockstep and not self.tripped:
+                # no clock: each command is answered as it comes; a controller silent for the
+                # watchdog's time has gone, and the rig retracts on its own clock
+                wake = time.monotonic_ns() + 50_000_000
+                if self.commanded:
+                    wake = min(wake, self.last_valid_ns + watchdog_ns + 1)
+                self._receive(wake)
+                now = time.monotonic_ns()
+                if self.commanded and now - self.last_valid_ns > watchdog_ns:
+                    self._drive(float(self.rig.state[plant.POSITION]), now)
+                    next_tick = now
+                continue
             if self.tripped:  # on its own clock: precise sleeps, then whatever has come
                 self._wait(next_tick)
                 self._receive(0)
@@ -466,6 +588,9 @@ class DeviceSim:
             "retracted": self.retracted,
             "position_mm": float(self.rig.state[plant.POSITION]),
             "send_errors": self.send_errors,
+            "sessions": self.sessions,
+            "refused_pairings": self.refused_pairings,
+            "lockstep": self.lockstep,
         }
         self.report(event)
         return event

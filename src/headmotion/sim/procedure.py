@@ -49,7 +49,7 @@ from headmotion.procedure import supervisor as sup
 from headmotion.procedure.controller import PARAMS as CONTROLLER_PARAMS
 from headmotion.procedure.controller import STATE as CONTROLLER
 from headmotion.procedure.controller import ControllerArrays, controller_sample, write_sample
-from headmotion.procedure.outcome import MAX_EVENTS, N_EVENT, ProcedureEvent, Verdict
+from headmotion.procedure.outcome import MAX_EVENTS, N_EVENT, ProcedureEvent, Verdict, step_time
 from headmotion.sim import plant
 from headmotion.sim.plant import plant_advance, plant_sense
 
@@ -696,12 +696,12 @@ def interpret(
     summary, detections = out.summary, out.detections
     verdict = outcome.device_verdict(scenario.arrays.controller_s)
     rows = out.events[: min(int(summary[SUMMARY.events]), out.events.shape[0])]
-    end_s = float(summary[SUMMARY.steps]) * ts
+    end_s = step_time(float(summary[SUMMARY.steps]), ts)
     detection_list = []
     for i, fault in enumerate(scenario.faults):
         seen, step = detections[i, DETECTION.observable], detections[i, DETECTION.detected]
-        observable = None if seen < 0.0 else float(seen) * ts
-        detected = None if step == NOT_DETECTED else float(step) * ts
+        observable = None if seen < 0.0 else step_time(float(seen), ts)
+        detected = None if step == NOT_DETECTED else step_time(float(step), ts)
         latency = None
         if step != NOT_DETECTED:
             latency = int(step) - (int(seen) if seen >= 0.0 else int(step))
