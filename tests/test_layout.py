@@ -83,8 +83,10 @@ def array_copies(dispatcher) -> int:
 def test_the_clean_up_pass_leaves_no_array_copies_in_the_kernel() -> None:
     """The speed fix of issue 7, checked on the typed IR rather than by timing: numba's
     inlining binds each block's array arguments to new variables, each an NRT reference count
-    in the loop; the clean-up pass (headmotion.compiled) must remove every one of them."""
-    assert array_copies(njit(error_model="numpy")(kernel.run_scenario.py_func)) > 10
+    in the loop; the clean-up pass (headmotion.compiled) must remove every one of them. The
+    first line only shows that plain numba leaves some for the pass to remove (9 since issue
+    16: how many follows which inlined blocks bind arrays, not the pass)."""
+    assert array_copies(njit(error_model="numpy")(kernel.run_scenario.py_func)) > 5
     assert array_copies(kernel.run_scenario) == 0
 
 

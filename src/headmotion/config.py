@@ -833,6 +833,102 @@ class SupervisorConfig(Section):
     retract_timeout_s: float = param(
         2.0, "s", "assumption A18", "RETRACT not complete by then falls to DISABLE", gt=0.0
     )
+    innovation_clip_sigmas: float = param(
+        5.0,
+        "-",
+        "assumption A25",
+        "a one-step innovation beyond this many of its standard deviations is suspect: it "
+        "may not bend the prediction",
+        gt=0.0,
+    )
+    innovation_repair_sigmas: float = param(
+        3.0,
+        "-",
+        "assumption A25",
+        "a one-step innovation beyond this many of its standard deviations is checked against "
+        "the next reading, and repaired if it was a spike",
+        gt=0.0,
+    )
+    variance_window_samples: int = param(
+        200, "samples", "assumption A25", "window of the force-noise variance test", ge=20
+    )
+    variance_sigmas: float = param(
+        6.0,
+        "-",
+        "assumption A25",
+        "the variance test trips this many chi-square standard deviations above the mean",
+        gt=0.0,
+    )
+    force_mean_filter_s: float = param(
+        0.05,
+        "s",
+        "assumption A25",
+        "time constant of the force mean (negative-force test) and of the channel difference",
+        gt=0.0,
+    )
+    negative_force_sigmas: float = param(
+        6.0,
+        "-",
+        "assumption A25",
+        "a mean force below minus this many of its standard deviations is a sensor fault",
+        gt=0.0,
+    )
+    disagree_sigmas: float = param(
+        6.0,
+        "-",
+        "assumption A25",
+        "the two force channels disagree beyond this many standard deviations of their "
+        "difference (plus the calibration tolerance)",
+        gt=0.0,
+    )
+
+
+class SafetyConfig(Section):
+    """The specified envelope the safety checks are designed for, and the hardware measures.
+
+    The second force channel is off by default, like the paper's mock-up. (The passive
+    breakaway mount of issue 16 is not modelled yet.)
+    """
+
+    head_envelope_mm: float = param(
+        2.0, "mm", "issue 16", "largest head-motion amplitude the device is specified for", gt=0.0
+    )
+    stiffness_envelope: list[float] = param(
+        [0.5, 2.0], "-", "issue 16", "membrane stiffness between patients, as a factor on P_fn"
+    )
+    noise_envelope: list[float] = param(
+        [0.5, 2.0], "-", "issue 16", "force-sensor noise between units, as a factor"
+    )
+    travel_margin_mm: float = param(
+        0.1,
+        "mm",
+        "assumption A25",
+        "margin of the travel bounds beyond the envelope's (the stage's tracking error)",
+        ge=0.0,
+    )
+    second_sensor: bool = param(
+        False, "-", "assumption A26", "a second, diverse force channel, cross-checked"
+    )
+    second_sensor_noise_n: float = param(
+        0.001, "N", "assumption A26", "the second channel's white noise (one std)", gt=0
+    )
+    second_sensor_resolution_n: float = param(
+        0.0001, "N", "assumption A26", "the second channel's quantisation step (0 = none)", ge=0.0
+    )
+    gain_tolerance: float = param(
+        0.05,
+        "-",
+        "assumption A26",
+        "relative calibration tolerance between the two force channels",
+        ge=0.0,
+    )
+
+    @field_validator("stiffness_envelope", "noise_envelope")
+    @classmethod
+    def _envelope(cls, value: list[float]) -> list[float]:
+        if len(value) != 2 or not 0.0 < value[0] <= value[1] or not math.isfinite(value[1]):
+            raise ValueError(f"must be [low, high] with 0 < low <= high, got {value}")
+        return value
 
 
 class RuntimeConfig(Section):
@@ -919,8 +1015,15 @@ FAULT_KINDS: tuple[str, ...] = (
     "stall",
     "force-bias",
     "startle",
+    "gain",
+    "drift",
+    "stuck-noisy",
+    "noise",
+    "encoder-dropout",
+    "encoder-scale",
+    "encoder-drift",
 )
-"""The fault kinds of ``--fault`` and of the campaign, in the order of issue 7."""
+"""The fault kinds of ``--fault`` and of the campaign, in the order of issues 7 and 16."""
 
 FAULT_RANGE_FIELDS: dict[str, str] = {
     "nan": "nan_samples",
@@ -933,6 +1036,13 @@ FAULT_RANGE_FIELDS: dict[str, str] = {
     "stall": "stall_s",
     "force-bias": "force_bias_n",
     "startle": "startle_mm",
+    "gain": "gain_factor",
+    "drift": "drift_n_per_s",
+    "stuck-noisy": "stuck_noisy_s",
+    "noise": "noise_factor",
+    "encoder-dropout": "encoder_dropout_samples",
+    "encoder-scale": "encoder_scale_factor",
+    "encoder-drift": "encoder_drift_mm_per_s",
 }
 """The ``[faults]`` key holding each kind's magnitude range."""
 
@@ -972,6 +1082,27 @@ class FaultCampaignConfig(Section):
     startle_mm: list[float] = param(
         [0.5, 3.0], "mm", "assumption A19", "size of a startle (a sudden lasting head motion)"
     )
+    gain_factor: list[float] = param(
+        [0.2, 0.8], "-", "assumption A19", "force-sensor gain as a factor on its own (a loss)"
+    )
+    drift_n_per_s: list[float] = param(
+        [0.005, 0.3], "N/s", "assumption A19", "rate of a drifting force bias"
+    )
+    stuck_noisy_s: list[float] = param(
+        [0.2, 5.0], "s", "assumption A19", "how long the force reading stays frozen, with noise"
+    )
+    noise_factor: list[float] = param(
+        [1.2, 5.0], "-", "assumption A19", "force-sensor noise as a factor on its own"
+    )
+    encoder_dropout_samples: list[float] = param(
+        [1.0, 50.0], "samples", "assumption A19", "consecutive missing encoder samples"
+    )
+    encoder_scale_factor: list[float] = param(
+        [1.05, 1.25], "-", "assumption A19", "encoder scale as a factor on the stage's motion"
+    )
+    encoder_drift_mm_per_s: list[float] = param(
+        [0.01, 2.0], "mm/s", "assumption A19", "rate of a drifting encoder offset"
+    )
     startle_rise_s: list[float] = param(
         [0.1, 0.3], "s", "issue 7", "time a startle takes (a smooth step)"
     )
@@ -995,11 +1126,60 @@ class FaultCampaignConfig(Section):
             "stall": 60,
             "force-bias": 0,
             "startle": 300,
+            "gain": 1000,
+            "drift": 1000,
+            "stuck-noisy": 1000,
+            "noise": 200,
+            "encoder-dropout": 0,
+            "encoder-scale": 1000,
+            "encoder-drift": 1000,
         },
         "samples",
         "assumption A19",
         "largest allowed delay from injection to the first alarm, per fault kind",
     )
+
+    envelope_ranges: dict[str, list[float]] = param(
+        {
+            "nan": [1.0, 200.0],
+            "inf": [1.0, 200.0],
+            "spike": [0.002, 1.0],
+            "stuck": [0.02, 10.0],
+            "dropout": [1.0, 200.0],
+            "encoder-jump": [0.005, 2.0],
+            "overrun": [1.0, 100.0],
+            "stall": [0.02, 5.0],
+            "force-bias": [0.002, 0.3],
+            "startle": [0.2, 3.0],
+            "gain": [0.2, 3.0],
+            "drift": [0.002, 0.5],
+            "stuck-noisy": [0.1, 10.0],
+            "noise": [1.05, 5.0],
+            "encoder-dropout": [1.0, 200.0],
+            "encoder-scale": [0.8, 1.25],
+            "encoder-drift": [0.005, 2.0],
+        },
+        "-",
+        "issue 16",
+        "the full-envelope campaign's magnitude ranges, from well below each check's "
+        "threshold to far above it (each in its kind's unit)",
+    )
+
+    @field_validator("envelope_ranges")
+    @classmethod
+    def _envelope_ranges(cls, value: dict[str, list[float]]) -> dict[str, list[float]]:
+        missing = [kind for kind in FAULT_KINDS if kind not in value]
+        unknown = sorted(set(value) - set(FAULT_KINDS))
+        if missing or unknown:
+            raise ValueError(
+                f"needs a range for every fault kind (missing {missing}, unknown {unknown})"
+            )
+        for kind, pair in value.items():
+            if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
+                raise ValueError(f"{kind}: must be [low, high] of finite numbers, got {pair}")
+            if not 0.0 < pair[0] <= pair[1]:
+                raise ValueError(f"{kind}: must be [low, high] with 0 < low <= high, got {pair}")
+        return value
 
     @field_validator(*FAULT_RANGE_FIELDS.values(), "startle_rise_s")
     @classmethod
@@ -1025,6 +1205,12 @@ class FaultCampaignConfig(Section):
             raise ValueError(f"budgets must be >= 0 samples, got {value}")
         return value
 
+    def envelope_range(self, kind: str) -> tuple[float, float]:
+        """The ``[low, high]`` the full-envelope campaign draws a kind's magnitude from
+        (log-uniformly)."""
+        low, high = self.envelope_ranges[kind]
+        return float(low), float(high)
+
     def magnitude_range(self, kind: str) -> tuple[float, float]:
         """The ``[low, high]`` of a kind's magnitude (absolute value, in the kind's unit)."""
         low, high = getattr(self, FAULT_RANGE_FIELDS[kind])
@@ -1049,6 +1235,7 @@ class Config(Section):
     procedure: ProcedureConfig = ProcedureConfig()
     cutter: CutterConfig = CutterConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
+    safety: SafetyConfig = SafetyConfig()
     faults: FaultCampaignConfig = FaultCampaignConfig()
     runtime: RuntimeConfig = RuntimeConfig()
 

@@ -109,12 +109,12 @@ def test_procedure_bad_config_is_one_line(tmp_path: Path, capsys, toml, fragment
 
 
 def test_faults_campaign_outputs(tmp_path: Path, capsys) -> None:
-    code, out, _ = run(
-        ["faults", "--runs", "12", "--seed", "2", "--out", str(tmp_path), "--json"], capsys
-    )
+    argv = ["faults", "--runs", "12", "--seed", "2", "--envelope", "nominal", "--json"]
+    code, out, _ = run([*argv, "--out", str(tmp_path)], capsys)
     assert code == 0
     summary = json.loads(out)
     assert summary["runs"] == 12 and summary["breaches"] == 0
+    assert summary["envelope"] == "nominal" and summary["with"] == []
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
     rows = pq.read_table(tmp_path / "runs.parquet")
     assert rows.num_rows == 12
@@ -131,6 +131,8 @@ def test_faults_campaign_outputs(tmp_path: Path, capsys) -> None:
         (["--runs", "0"], "--runs 0: must be at least 1"),
         (["--runs", "many"], "--runs 'many': not a whole number"),
         (["--runs", "3", "--seed", "-1"], "--seed -1: must be at least 0"),
+        (["--runs", "3", "--envelope", "wide"], "--envelope 'wide': allowed: full, nominal"),
+        (["--runs", "3", "--with", "airbag"], "unknown measure 'airbag'"),
     ],
 )
 def test_faults_bad_input_is_one_line(tmp_path: Path, capsys, argv, fragment) -> None:

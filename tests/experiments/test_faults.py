@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from headmotion.config import FAULT_KINDS, load_config
-from headmotion.experiments.faults import draw_fault, run_campaign
+from headmotion.errors import UserError
+from headmotion.experiments.faults import (
+    HARDWARE_MEASURE,
+    NOMINAL_KINDS,
+    draw_fault,
+    parse_measures,
+    run_campaign,
+)
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +25,7 @@ def config():
 
 @pytest.fixture(scope="module")
 def campaign(config):
-    return run_campaign(config, 60, seed=5)
+    return run_campaign(config, 60, seed=5, envelope="nominal")
 
 
 def test_summary_has_the_issue_keys(campaign) -> None:
@@ -43,7 +50,7 @@ def test_a_small_campaign_is_safe(campaign) -> None:
 
 
 def test_the_same_seed_gives_the_same_campaign(config, campaign) -> None:
-    again = run_campaign(config, 60, seed=5)
+    again = run_campaign(config, 60, seed=5, envelope="nominal")
     rows, other = campaign.rows(), again.rows()
     for key in rows:
         assert rows[key] == other[key], key
@@ -52,7 +59,41 @@ def test_the_same_seed_gives_the_same_campaign(config, campaign) -> None:
 def test_rows_are_one_per_run(campaign) -> None:
     rows = campaign.rows()
     assert all(len(values) == 60 for values in rows.values())
-    assert set(rows["kind"]) <= set(FAULT_KINDS)
+    assert set(rows["kind"]) <= set(NOMINAL_KINDS)
+
+
+@pytest.fixture(scope="module")
+def full(config):
+    return run_campaign(config, 24, seed=3, measures=("second-sensor",))
+
+
+def test_the_full_envelope_reports_the_issue_16_keys(full) -> None:
+    summary = full.summary()
+    assert summary["envelope"] == "full" and summary["with"] == ["second-sensor"]
+    assert summary["runs"] == 24 and summary["faults"] >= 24
+    keys = {"runs", "breaches", "undetected", "max_true_force_n", "latency_ms_p50"}
+    for kind, row in summary["by_kind"].items():
+        assert keys | {"latency_ms_p99"} <= set(row), kind
+        if row["latency_ms_p50"] is not None:  # 1 ms a sample
+            assert row["latency_ms_p50"] <= row["latency_ms_p99"]
+        if HARDWARE_MEASURE.get(kind) == "second-sensor":
+            assert row["without_measure"]["runs"] == row["runs"]
+
+
+def test_the_full_envelope_draws_conditions_and_pairs(full) -> None:
+    rows = full.rows()
+    assert len(set(rows["conditions"])) > 12  # head motion, stiffness and noise per run
+    assert any(" " in label for label in rows["faults"])  # a pair
+    assert set(rows["measures"]) == {"as fitted", "none"}
+
+
+def test_measures_are_parsed_with_one_line_errors() -> None:
+    assert parse_measures("second-sensor") == ("second-sensor",)
+    assert parse_measures(None) == ()
+    with pytest.raises(UserError, match="breakaway is not modelled yet"):
+        parse_measures("second-sensor,breakaway")
+    with pytest.raises(UserError, match="unknown measure 'airbag'"):
+        parse_measures("second-sensor,airbag")
 
 
 def test_startles_are_drawn_within_the_stage_s_reach(config) -> None:

@@ -130,13 +130,27 @@ def test_the_retract_moves_the_stage_reference_back(config) -> None:
     assert np.diff(references) == pytest.approx([-step] * 4)
 
 
-def test_disable_sends_zero_with_the_drive_off(config) -> None:
+def test_disable_is_a_controlled_stop_then_zero_with_the_drive_off(config) -> None:
+    """Issue 16: DISABLE first backs away open-loop as far as the drive's own watchdog does
+    (watchdog_retract_mm at watchdog_retract_v: 5 mm at 3 V x 4 mm/s per V is 417 samples),
+    then sends 0 with the drive off; the screening goes on throughout."""
     c = ControllerArrays.build(config, Mode.FORCE_DOB, -1.5)
     sample(c)
     c.supervisor_s[sup.STATE.latched] = sup.ALARM.stall
     sup.enter_safe_state(c.supervisor_s, sup.DISABLE, sup.ALARM.stall)
-    assert sample(c, position=-1.5) == 0.0
-    assert c.state[STATE.enable] == 0.0
+    runtime, stage = config.runtime, config.stage
+    speed = runtime.watchdog_retract_v * stage.gain_mm_per_v_s2 / stage.pole_rad_s
+    n_stop = round(runtime.watchdog_retract_mm / speed / TS)
+    assert n_stop == 417
+    commands, enables = [], []
+    for _ in range(n_stop + 3):
+        commands.append(sample(c, position=-1.5))
+        enables.append(c.state[STATE.enable])
+    assert commands[:n_stop] == [-runtime.watchdog_retract_v] * n_stop
+    assert enables[:n_stop] == [1.0] * n_stop
+    assert commands[n_stop:] == [0.0] * 3 and enables[n_stop:] == [0.0] * 3
+    sample(c, position=float("nan"))  # the alarms keep running after the stop
+    assert c.state[STATE.alarms] != 0.0
 
 
 def test_mode_none_is_refused(config) -> None:

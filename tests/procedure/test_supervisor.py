@@ -102,7 +102,10 @@ def test_step_is_an_outlier_then_a_force_step(blocks) -> None:
 def test_small_change_below_the_threshold_is_accepted(blocks) -> None:
     p, s = blocks
     feed(p, s, [0.0400, 0.0400])
-    assert sup.screen_force(p, s, 0.0400 + 0.015, True) == 0
+    # accepted (no rejection, no trip); since issue 16 a change of 15 mN, 6.1 standard
+    # deviations of the 2.45 mN innovation (above innovation_clip_sigmas = 5), is reported
+    assert sup.screen_force(p, s, 0.0400 + 0.015, True) == ALARM.force_suspect
+    assert s[S.force] == pytest.approx(0.055)
 
 
 def test_stuck_reading_is_caught_after_stuck_samples(config, blocks) -> None:

@@ -21,12 +21,21 @@ from headmotion.cli.app import (
     stdout_console,
     working,
 )
-from headmotion.config import Config, load_config
+from headmotion.config import FAULT_KINDS, Config, load_config
 from headmotion.control.cascade import Mode
 from headmotion.errors import UserError
 from headmotion.plant.head import HEAD_MOTION_HELP
 
 PROCEDURE_MODES = tuple(m.label for m in Mode if m != Mode.NONE)
+WithOption = Annotated[
+    str | None,
+    typer.Option(
+        "--with",
+        help="Hardware measures fitted, comma-separated: second-sensor (a second, diverse "
+        "force channel, cross-checked; breakaway is not modelled yet). Default: none, as on "
+        "the paper's mock-up.",
+    ),
+]
 
 
 def compensation_mode(text: str, allow_none: bool = False) -> Mode:
@@ -87,10 +96,12 @@ def procedure(
         list[str] | None,
         typer.Option(
             "--fault",
-            help="KIND@TIME_S[:MAGNITUDE], repeatable. KIND: nan, inf, spike, stuck, dropout, "
-            "encoder-jump, overrun, stall, force-bias, startle.",
+            help="KIND@TIME_S[:MAGNITUDE], repeatable (faults combine). KIND: "
+            + ", ".join(FAULT_KINDS)
+            + ".",
         ),
     ] = None,
+    measures: WithOption = None,
     out: Annotated[Path, typer.Option("--out", help="Output directory.", file_okay=False)] = Path(
         "procedure-out"
     ),
@@ -106,8 +117,10 @@ def procedure(
         from headmotion.report.procedure import timeline_table
         from headmotion.sim.procedure import run_procedure, simulate_procedure
 
+    from headmotion.experiments.faults import parse_measures, with_measures
+
     selected = compensation_mode(mode)
-    settings = load_config(preset=preset, path=config)
+    settings = with_measures(load_config(preset=preset, path=config), parse_measures(measures))
     check_procedure_config(settings)
     motion = parse_head_motion(head_motion or settings.procedure.head_motion)
     faults = [parse_fault(spec, settings, settings.procedure.timeout_s) for spec in fault or []]
@@ -151,6 +164,16 @@ def faults(
     seed: Annotated[str, typer.Option("--seed", help="Campaign seed.", metavar=INTEGER)] = "1",
     mode: ModeOption = "force+dob",
     head_motion: HeadMotionOption = None,
+    envelope: Annotated[
+        str,
+        typer.Option(
+            "--envelope",
+            help="full: head motions, membranes, sensors, magnitudes and pairs over the "
+            "specified envelope; nominal: one fault at [faults] magnitudes on the default head "
+            "motion (the campaign of issue 7).",
+        ),
+    ] = "full",
+    measures: WithOption = None,
     out: Annotated[Path, typer.Option("--out", help="Output directory.", file_okay=False)] = Path(
         "faults-out"
     ),
@@ -158,8 +181,8 @@ def faults(
     config: ConfigOption = None,
     json_output: JsonOption = False,
 ) -> None:
-    """The fault campaign: random faults in random steps, all cores, one row per run."""
-    from headmotion.experiments.faults import run_campaign
+    """The fault campaign: random faults in random steps, all cores, one row per fault."""
+    from headmotion.experiments.faults import ENVELOPES, parse_measures, run_campaign
     from headmotion.io import atomic_path, write_text
     from headmotion.plant.head import parse_head_motion
     from headmotion.procedure.controller import check_procedure_config
@@ -169,9 +192,14 @@ def faults(
     n_runs = count_option("--runs", runs)
     campaign_seed = count_option("--seed", seed, low=0)
     selected = compensation_mode(mode)
+    if envelope not in ENVELOPES:
+        raise UserError(f"--envelope {envelope!r}: allowed: {', '.join(ENVELOPES)}")
+    fitted = parse_measures(measures)
     settings = load_config(preset=preset, path=config)
     check_procedure_config(settings)
-    motion = parse_head_motion(head_motion or settings.procedure.head_motion)
+    motion = parse_head_motion(head_motion) if head_motion else None
+    if envelope == "nominal" and motion is None:
+        motion = parse_head_motion(settings.procedure.head_motion)
     from headmotion.sim.procedure import run_procedure_batch
 
     with first_run([run_procedure_batch], "faults") as note, progress_bar() as progress:
@@ -179,10 +207,12 @@ def faults(
         progress.refresh()
 
         def advance(phase: str, done: int, total: int) -> None:
-            offset = 0 if phase == "baseline" else total
+            offset = {"baseline": 0, "faults": total}.get(phase, 2 * total)
             progress.update(task, completed=offset + done, description=f"fault campaign: {phase}")
 
-        result = run_campaign(settings, n_runs, campaign_seed, selected, motion, advance)
+        result = run_campaign(
+            settings, n_runs, campaign_seed, selected, motion, advance, envelope, fitted
+        )
     summary = result.summary()
     out.mkdir(parents=True, exist_ok=True)
     import pyarrow as pa

@@ -17,7 +17,19 @@ force-bias     the force reading steps by MAGNITUDE, and stays off         N (si
 startle        the head moves by MAGNITUDE in a smooth step of             mm (signed;
                ``faults.startle_rise_s`` (a hazard, not a device fault)    < 0: toward
                                                                            the device)
+gain           the force sensor's gain is MAGNITUDE times its own          factor (> 0)
+drift          the force reading's bias ramps at MAGNITUDE                 N/s (signed)
+stuck-noisy    the force reading freezes at its value, its noise goes on   s
+noise          the force sensor's noise is MAGNITUDE times its own         factor (> 0)
+encoder-       encoder samples do not arrive                               samples
+dropout
+encoder-scale  the encoder's motion from TIME_S on is MAGNITUDE times      factor (> 0)
+               the stage's
+encoder-drift  the encoder reading drifts at MAGNITUDE                     mm/s (signed)
 =============  ==========================================================  ===============
+
+More than one fault combines them: each acts on the reading as the faults before it in the
+list left it (a gain on top of a drift, a stuck-noisy freeze of a drifting reading).
 
 Without a magnitude a fault takes the middle of its campaign range in ``[faults]``.
 
@@ -41,13 +53,37 @@ from headmotion.errors import UserError
 from headmotion.layout import packed
 
 MAX_FAULTS = 8
-(NAN, INF, SPIKE, STUCK, DROPOUT, ENCODER_JUMP, OVERRUN, STALL, FORCE_BIAS, STARTLE) = range(10)
+(
+    NAN,
+    INF,
+    SPIKE,
+    STUCK,
+    DROPOUT,
+    ENCODER_JUMP,
+    OVERRUN,
+    STALL,
+    FORCE_BIAS,
+    STARTLE,
+    GAIN,
+    DRIFT,
+    STUCK_NOISY,
+    NOISE,
+    ENCODER_DROPOUT,
+    ENCODER_SCALE,
+    ENCODER_DRIFT,
+) = range(17)
 KIND_CODES = {kind: code for code, kind in enumerate(FAULT_KINDS)}
 FOREVER = 2.0**62
 """End step of a lasting fault."""
-COUNT_KINDS = ("nan", "inf", "dropout")
+COUNT_KINDS = ("nan", "inf", "dropout", "encoder-dropout")
 """Kinds whose magnitude is a number of samples."""
-SIGNED_KINDS = ("spike", "encoder-jump", "force-bias", "startle", "inf")
+DURATION_KINDS = ("stuck", "stall", "stuck-noisy")
+"""Kinds whose magnitude is a duration, s."""
+SIGNED_KINDS = ("spike", "encoder-jump", "force-bias", "startle", "inf", "drift", "encoder-drift")
+RATE_KINDS = ("drift", "encoder-drift")
+"""Kinds whose magnitude is a rate per second: the slot holds it per control step too."""
+FACTOR_KINDS = ("gain", "noise", "encoder-scale")
+"""Kinds whose magnitude is a factor on the healthy sensor's (1 is no fault)."""
 
 
 class FaultSlot(NamedTuple):
@@ -59,6 +95,7 @@ class FaultSlot(NamedTuple):
     magnitude: int = 1
     rise: int = 1  # startle: seconds of the smooth step
     start_time: int = 1  # s
+    per_step: int = 1  # a rate kind's magnitude per control step (N or mm)
 
 
 SLOT, SLOT_SIZE = packed(FaultSlot)
@@ -74,7 +111,7 @@ class FaultParams(NamedTuple):
 class FaultState(NamedTuple):
     """State layout: field sizes."""
 
-    stuck: int = MAX_FAULTS  # per slot, the frozen reading of a stuck fault
+    anchor: int = MAX_FAULTS  # per slot, the value a fault froze at its start
 
 
 PARAMS, N_PARAMS = packed(FaultParams)
@@ -125,7 +162,7 @@ class Fault:
         end: float
         if self.kind in COUNT_KINDS:
             end = start + max(round(abs(self.magnitude)), 1)
-        elif self.kind in ("stuck", "stall"):
+        elif self.kind in DURATION_KINDS:
             end = start + max(round(self.magnitude / control_period_s), 1)
         elif self.kind in ("spike", "overrun"):
             end = start + 1
@@ -138,6 +175,7 @@ class Fault:
         slot[SLOT.magnitude] = self.magnitude
         slot[SLOT.rise] = self.rise_s
         slot[SLOT.start_time] = self.time_s
+        slot[SLOT.per_step] = self.magnitude * control_period_s if self.kind in RATE_KINDS else 0.0
         return slot
 
 
@@ -328,6 +366,7 @@ def force_fault(
     s: NDArray[np.float64],
     k: int,
     reading: float,
+    clean: float,
     p_at: int = 0,
     s_at: int = 0,
 ) -> tuple[float, bool]:
@@ -342,6 +381,10 @@ def force_fault(
         The control step.
     reading
         The healthy sensor's reading, N.
+    clean
+        What the healthy sensor would read without its noise (the true force plus its bias),
+        N: ``reading - clean`` is the noise a gain, a noise factor or a stuck-noisy fault
+        acts on.
     p_at, s_at
         Where the fault list and its state lie in ``p`` and ``s``.
 
@@ -351,11 +394,19 @@ def force_fault(
         The reading as reported, and whether it arrived (False in a dropout).
     """
     valid = True
+    noise = reading - clean
     for i in range(fault_count(p, p_at)):
         at = slot_at(i, p_at)
         kind = int(p[at + SLOT.kind])
-        if kind == FORCE_BIAS and k >= p[at + SLOT.start]:
+        lasting = k >= p[at + SLOT.start]
+        if kind == FORCE_BIAS and lasting:
             reading += p[at + SLOT.magnitude]
+        elif kind == DRIFT and lasting:
+            reading += (k - p[at + SLOT.start]) * p[at + SLOT.per_step]
+        elif kind == GAIN and lasting:
+            reading += (p[at + SLOT.magnitude] - 1.0) * (reading - noise)
+        elif kind == NOISE and lasting:
+            reading += (p[at + SLOT.magnitude] - 1.0) * noise
         if not active(p, i, k, p_at):
             continue
         if kind == NAN:
@@ -366,38 +417,64 @@ def force_fault(
             reading += p[at + SLOT.magnitude]
         elif kind == STUCK:
             if k == p[at + SLOT.start]:
-                s[s_at + STATE.stuck + i] = reading
-            reading = s[s_at + STATE.stuck + i]
+                s[s_at + STATE.anchor + i] = reading
+            reading = s[s_at + STATE.anchor + i]
+        elif kind == STUCK_NOISY:  # the bridge is frozen, the amplifier's noise is not
+            if k == p[at + SLOT.start]:
+                s[s_at + STATE.anchor + i] = reading - noise
+            reading = s[s_at + STATE.anchor + i] + noise
         elif kind == DROPOUT:
             valid = False
     return reading, valid
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def position_fault(p: NDArray[np.float64], k: int, reading: float, p_at: int = 0) -> float:
-    """The encoder reading at step ``k`` with any jump applied.
+def position_fault(
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    k: int,
+    reading: float,
+    p_at: int = 0,
+    s_at: int = 0,
+) -> tuple[float, bool]:
+    """The encoder reading at step ``k`` with any encoder fault applied, and whether it
+    arrived.
 
     Parameters
     ----------
-    p
-        A vector holding the fault list (:class:`FaultParams`).
+    p, s
+        Vectors holding the fault list (:class:`FaultParams`) and its state
+        (:class:`FaultState`, where a scale error anchors its origin).
     k
         The control step.
     reading
         The healthy encoder's reading, mm.
-    p_at
-        Where the fault list lies in ``p``.
+    p_at, s_at
+        Where the fault list and its state lie in ``p`` and ``s``.
 
     Returns
     -------
-    float
-        The reading as reported, mm.
+    reading, valid
+        The reading as reported (mm), and whether it arrived (False in a dropout).
     """
+    valid = True
     for i in range(fault_count(p, p_at)):
         at = slot_at(i, p_at)
-        if int(p[at + SLOT.kind]) == ENCODER_JUMP and k >= p[at + SLOT.start]:
+        kind = int(p[at + SLOT.kind])
+        if k < p[at + SLOT.start]:
+            continue
+        if kind == ENCODER_JUMP:
             reading += p[at + SLOT.magnitude]
-    return reading
+        elif kind == ENCODER_DRIFT:
+            reading += (k - p[at + SLOT.start]) * p[at + SLOT.per_step]
+        elif kind == ENCODER_SCALE:  # the scale is wrong for the motion from the fault on
+            if k == p[at + SLOT.start]:
+                s[s_at + STATE.anchor + i] = reading
+            anchor = s[s_at + STATE.anchor + i]
+            reading = anchor + p[at + SLOT.magnitude] * (reading - anchor)
+        elif kind == ENCODER_DROPOUT and active(p, i, k, p_at):
+            valid = False
+    return reading, valid
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -56,6 +56,23 @@ class SensorModel:
         return cls(sensor.noise_std_n, sensor.resolution_n, sensor.bias_n)
 
     @classmethod
+    def second_force_sensor(cls, config: Config) -> SensorModel:
+        """The second, diverse force channel of ``config``, in N (``[safety]``).
+
+        Parameters
+        ----------
+        config
+            The configuration.
+
+        Returns
+        -------
+        SensorModel
+            The channel, without bias (zeroed in hardware).
+        """
+        safety = config.safety
+        return cls(safety.second_sensor_noise_n, safety.second_sensor_resolution_n, 0.0)
+
+    @classmethod
     def encoder(cls, config: Config) -> SensorModel:
         """The stage encoder of ``config``, in mm.
 

@@ -298,6 +298,25 @@ def write_sample(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def write_second_force(s: NDArray[np.float64], reading: float, valid: bool) -> None:
+    """Write the second, diverse force channel's reading for :func:`controller_sample`.
+
+    Only a device with ``safety.second_sensor`` has one; the supervisor ignores it otherwise.
+
+    Parameters
+    ----------
+    s
+        The controller's state (:class:`ControllerState`).
+    reading
+        The second channel's reading, N (any value).
+    valid
+        Whether it arrived this sample.
+    """
+    s[STATE.supervisor + sup.STATE.second_force] = reading
+    s[STATE.supervisor + sup.STATE.second_valid] = 1.0 if valid else 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
     """One device sample from the readings in ``s`` (:func:`write_sample`): the stage command.
 
@@ -329,9 +348,11 @@ def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
     alarms = sup.screen_timing(p, s, period, SP, SS)
     position_alarms = sup.screen_position(p, s, position, position_valid, period, SP, SS)
     force_alarms = sup.screen_force(p, s, force, force_valid, SP, SS)
+    if force_alarms == 0:
+        force_alarms = sup.screen_second_force(p, s, SP, SS)
     alarms |= position_alarms | force_alarms
     position_ok = position_alarms == 0
-    force_ok = force_alarms == 0
+    force_ok = (force_alarms & ~sup.ALARM.force_suspect) == 0
     accepted = position_ok and force_ok and not alarms & sup.ALARM.overrun
     step_before = int(s[PS + P.step])
     compensating = s[SS + S.mode] == sup.ARMED and s[PS + P.control] == steps.COMPENSATION
@@ -365,6 +386,15 @@ def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
         if s[PS + P.step] == steps.FAILED and step_before != steps.FAILED:
             alarms |= sup.ALARM.procedure_fault
 
+    # the travel bounds, while armed: the approach from its start, contact from the touch
+    travel_phase = 0
+    if s[SS + S.mode] == sup.ARMED:
+        if step_before == steps.APPROACH:
+            travel_phase = 1
+        elif steps.in_contact_step(step_before):
+            travel_phase = 2
+    alarms |= sup.watch_travel(p, s, travel_phase, SP, SS)
+
     # 4. trips: the rule chooses the safe state; a safe state only escalates
     s[SS + S.latched] = int(s[SS + S.latched]) | alarms
     known = sup.force_known(s, SS)
@@ -390,6 +420,7 @@ def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
 
     # 5. the command: decide how the cascade is driven, then step it once
     command = s[SS + S.command]
+    stop_running = False
     drive = int(s[STATE.drive])
     rebase = s[SS + S.rebase] != 0.0
     run = False
@@ -416,7 +447,8 @@ def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
             p[PP + steps.PARAMS.cutter_home] if released else p[PP + steps.PARAMS.cutter_in_tube]
         )
         if mode == sup.DISABLE:
-            command = 0.0
+            stop_running = sup.stopping(s, SS)  # before this sample's countdown
+            command = sup.stop_command(p, s, SP, SS)
         elif position_ok:
             run = True
             new_drive = SAFE_DRIVE + mode
@@ -445,10 +477,11 @@ def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
             if s[SS + S.mode] == sup.DISABLE:
                 command = 0.0
     else:
-        s[SS + S.command] = 0.0
+        s[SS + S.command] = command
     s[SS + S.alarms] = alarms
     s[STATE.command] = command
-    s[STATE.enable] = 0.0 if s[SS + S.mode] == sup.DISABLE else 1.0
+    powered = s[SS + S.mode] != sup.DISABLE or stop_running or sup.stopping(s, SS)
+    s[STATE.enable] = 1.0 if powered else 0.0
     s[STATE.accepted] = 1.0 if accepted else 0.0
     s[STATE.alarms] = alarms
     s[STATE.drive] = drive

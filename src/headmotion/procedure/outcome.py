@@ -74,6 +74,8 @@ def finished(s: NDArray[np.float64]) -> bool:
     if step != steps.DONE and step != steps.FAILED:
         return False
     supervisor = STATE.supervisor
+    if sup.stopping(s, supervisor):  # DISABLE's open-loop retract is still under way
+        return False
     if int(s[supervisor + sup.STATE.mode]) == sup.RETRACT:
         reference = s[supervisor + sup.STATE.retract_reference]
         return reference <= s[supervisor + sup.STATE.retract_target]

@@ -101,14 +101,28 @@ class AlarmBits(NamedTuple):
     procedure_fault: int = 17
     operator: int = 18
     retract_timeout: int = 19
+    force_noise: int = 20
+    force_negative: int = 21
+    force_disagree: int = 22
+    force_suspect: int = 23
+    travel_limit: int = 24
 
 
 ALARM_NAMES: tuple[str, ...] = tuple(name.replace("_", "-") for name in field_names(AlarmBits))
 ALARM = AlarmBits(*(1 << index for index in AlarmBits()))
 """The alarm bit values (``ALARM.force_stuck`` is ``1 << 4``)."""
 
-FORCE_UNKNOWN = ALARM.force_step | ALARM.force_stuck | ALARM.force_lost
-"""Alarms after which the true force is unknown until re-arming."""
+FORCE_UNKNOWN = (
+    ALARM.force_step
+    | ALARM.force_stuck
+    | ALARM.force_lost
+    | ALARM.force_noise
+    | ALARM.force_negative
+    | ALARM.force_disagree
+    | ALARM.travel_limit
+)
+"""Alarms after which the true force is unknown until re-arming (beyond the travel bounds the
+force reading cannot be right)."""
 DRIVE_FAULT = ALARM.stall
 TRIPS = (
     FORCE_UNKNOWN
@@ -121,6 +135,7 @@ TRIPS = (
     | ALARM.procedure_fault
     | ALARM.operator
     | ALARM.retract_timeout
+    | ALARM.travel_limit
 )
 """Alarms that end normal operation: the rule then chooses the safe state."""
 
@@ -173,6 +188,21 @@ class SupervisorParams(NamedTuple):
     separation_speed: int = 1  # mm/s
     trip_horizon: int = 1  # s
     rate_filter: int = 1  # pole of the force-rate low-pass, per sample
+    clip_sigmas: int = 1  # innovation (in its noise) beyond which a reading is suspect
+    repair_sigmas: int = 1  # innovation beyond which the next reading may repair it
+    variance_window: int = 1  # samples of the variance test
+    variance_limit: int = 1  # chi-square bound of the window's normalised sum
+    mean_pole: int = 1  # pole of the force mean's low-pass (negative-force test), per sample
+    negative_sigmas: int = 1  # mean force below -this x its standard deviation: impossible
+    mean_variance: int = 1  # variance of that mean and of the tare, in units of sigma^2
+    second_enabled: int = 1  # 1 when the second, diverse force channel is fitted
+    second_noise: int = 1  # its noise, N
+    disagree_sigmas: int = 1  # channel difference beyond this x its standard deviation
+    gain_tolerance: int = 1  # the channels' relative calibration tolerance
+    approach_travel: int = 1  # largest travel of the approach from its start, mm
+    contact_travel: int = 1  # largest travel toward the patient from the touch point, mm
+    stop_command: int = 1  # the controlled stop's open-loop retract command, V
+    stop_samples: int = 1  # how long it lasts before the drive is powered off
 
 
 class SupervisorState(NamedTuple):
@@ -212,6 +242,19 @@ class SupervisorState(NamedTuple):
     retract_started: int = 1
     retract_estimate: int = 1  # d_hat when the retract last followed it
     command: int = 1  # last command sent, V
+    suspect_sign: int = 1  # sign of the last suspect innovation, 0 if none
+    repair_force: int = 1  # the line before the suspect reading: its value there, N
+    repair_previous: int = 1  # and the reading before, N
+    variance_sum: int = 1  # sum of squared innovations in the present window, N^2
+    variance_count: int = 1
+    mean_force: int = 1  # low-passed tared force, N (negative-force test)
+    second_force: int = 1  # in: the second channel's reading, N
+    second_valid: int = 1  # in: 1 when it arrived
+    difference: int = 1  # low-passed difference of the two channels, N
+    travel_phase: int = 1  # 0 none, 1 approach, 2 in contact (as last watched)
+    travel_anchor: int = 1  # where that phase began, mm
+    stop_left: int = 1  # samples of the controlled stop's open-loop retract still to go
+    tested: int = 1  # 1 once the self-test's tare is applied (the zero-based tests run)
 
 
 PARAMS, N_PARAMS = packed(SupervisorParams)
@@ -251,6 +294,10 @@ class Supervisor:
         c = self.config
         s, ts = c.supervisor, c.simulation.control_period_s
         p = np.zeros(N_PARAMS)
+        mean_pole = math.exp(-ts / s.force_mean_filter_s)
+        # the controlled stop backs away as far as the drive's own watchdog retract does
+        retract_speed = c.runtime.watchdog_retract_v * c.stage.gain_mm_per_v_s2 / c.stage.pole_rad_s
+        stop_s = c.runtime.watchdog_retract_mm / retract_speed
         values = {
             "period": ts,
             "trip_force": s.force_trip_n,
@@ -281,6 +328,29 @@ class Supervisor:
             "separation_speed": s.separation_speed_mm_s,
             "trip_horizon": s.force_trip_horizon_s,
             "rate_filter": math.exp(-ts / s.force_rate_filter_s),
+            "clip_sigmas": s.innovation_clip_sigmas,
+            "repair_sigmas": s.innovation_repair_sigmas,
+            "variance_window": s.variance_window_samples,
+            "variance_limit": variance_limit(
+                s.variance_window_samples,
+                s.variance_sigmas,
+                round(c.procedure.self_test_s / ts),
+            ),
+            "mean_pole": mean_pole,
+            "negative_sigmas": s.negative_force_sigmas,
+            "mean_variance": (1.0 - mean_pole) / (1.0 + mean_pole) + ts / c.procedure.self_test_s,
+            "second_enabled": 1.0 if c.safety.second_sensor else 0.0,
+            "second_noise": c.safety.second_sensor_noise_n,
+            "disagree_sigmas": s.disagree_sigmas,
+            "gain_tolerance": c.safety.gain_tolerance,
+            "approach_travel": c.procedure.initial_gap_mm
+            + 2.0 * c.safety.head_envelope_mm
+            + c.safety.travel_margin_mm,
+            "contact_travel": 2.0 * c.safety.head_envelope_mm
+            + indentation_max(c)
+            + c.safety.travel_margin_mm,
+            "stop_command": -c.runtime.watchdog_retract_v,
+            "stop_samples": round(stop_s / ts),
         }
         for name, value in values.items():
             p[getattr(PARAMS, name)] = value
@@ -299,6 +369,55 @@ class Supervisor:
         state[STATE.noise] = self.config.supervisor.nominal_noise_n
         state[STATE.raw_previous] = math.nan
         return state
+
+
+def variance_limit(window: int, sigmas: float, test_samples: int) -> float:
+    """The variance test's bound on a window's sum of squared, normalised innovations.
+
+    For white noise of the self-test's level the sum of ``window`` squared innovations, each
+    divided by its variance, is chi-square with ``window`` degrees of freedom; the self-test's
+    variance is itself a chi-square estimate of ``test_samples - 1`` degrees. Their ratio is
+    F-distributed; its logarithm is near-normal with the variance ``2/window + 2/(test_samples
+    - 1)``. The bound is ``sigmas`` of that standard deviation above the mean, on the log
+    scale. Capping each square at the repair band (:func:`_variance_and_suspect`) only lowers
+    the healthy sum, so the bound stays conservative.
+
+    Parameters
+    ----------
+    window
+        Samples per window.
+    sigmas
+        How many standard deviations above the mean.
+    test_samples
+        Samples of the self-test's noise estimate.
+
+    Returns
+    -------
+    float
+        The bound.
+    """
+    spread = math.sqrt(2.0 / window + 2.0 / max(test_samples - 1, 1))
+    return window * math.exp(sigmas * spread)
+
+
+def indentation_max(config: Config) -> float:
+    """The deepest indentation a healthy procedure can reach without a breach, mm.
+
+    The force limit on the softest membrane of the envelope: ``force_limit_n`` over
+    ``membrane.nominal_dc_stiffness_n_per_mm`` times ``safety.stiffness_envelope[0]``.
+
+    Parameters
+    ----------
+    config
+        The configuration.
+
+    Returns
+    -------
+    float
+        The indentation, mm.
+    """
+    softest = config.membrane.nominal_dc_stiffness_n_per_mm * config.safety.stiffness_envelope[0]
+    return config.supervisor.force_limit_n / softest
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -330,6 +449,216 @@ def innovation_threshold(
         p[p_at + PARAMS.innovation_floor],
         p[p_at + PARAMS.innovation_sigmas] * s[s_at + STATE.noise] * factor,
     )
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _variance_and_suspect(
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    innovation: float,
+    p_at: int = 0,
+    s_at: int = 0,
+) -> int:
+    """The variance test and the suspect band, for an accepted one-step innovation.
+
+    The innovation of a one-step linear prediction has variance ``6 sigma^2`` for white noise
+    of level sigma (:func:`innovation_threshold`), and the force's own second difference adds
+    under 0.03 mN RMS in contact (docs/safety.md). Once the self-test has measured sigma, over
+    each window of ``variance_window`` samples the normalised squares (each capped at the
+    repair band) sum to at most a chi-square variable; above ``variance_limit``
+    (:func:`variance_limit`) the noise is no longer the sensor's: ``force-noise``. An
+    innovation beyond ``repair_sigmas`` of its standard deviation (but inside the outlier
+    threshold) is *suspect*: the line it would bend is kept, so that the next reading can
+    tell a spike from a change of slope
+    (:func:`_repair_spike`). Beyond ``clip_sigmas`` (a false alarm about once in 30 minutes
+    at 1 kHz) it is also reported, ``force-suspect``, which is not a trip.
+
+    Parameters
+    ----------
+    p, s
+        The supervisor's vectors; the window and the suspect sign are updated.
+    innovation
+        The accepted reading's innovation, N.
+    p_at, s_at
+        Where the supervisor lies inside larger vectors.
+
+    Returns
+    -------
+    int
+        The alarm bits raised.
+    """
+    alarms = 0
+    sigma = s[s_at + STATE.noise]
+    variance = 6.0 * sigma * sigma
+    if s[s_at + STATE.tested] != 0.0:  # against the self-test's noise, not the nominal one
+        # capped at the repair band: one change of slope (a touch) is not noise
+        cap = p[p_at + PARAMS.repair_sigmas] ** 2
+        s[s_at + STATE.variance_sum] += min(innovation * innovation / variance, cap)
+        s[s_at + STATE.variance_count] += 1.0
+    if s[s_at + STATE.variance_count] >= p[p_at + PARAMS.variance_window]:
+        if s[s_at + STATE.variance_sum] > p[p_at + PARAMS.variance_limit]:
+            alarms |= ALARM.force_noise
+        s[s_at + STATE.variance_sum] = 0.0
+        s[s_at + STATE.variance_count] = 0.0
+    spread = math.sqrt(variance)
+    if abs(innovation) > p[p_at + PARAMS.repair_sigmas] * spread:
+        s[s_at + STATE.suspect_sign] = 1.0 if innovation > 0.0 else -1.0
+        # the line before this reading: F_k as it predicted it, and F_k-1
+        s[s_at + STATE.repair_force] = 2.0 * s[s_at + STATE.force] - s[s_at + STATE.force_previous]
+        s[s_at + STATE.repair_previous] = s[s_at + STATE.force]
+        if abs(innovation) > p[p_at + PARAMS.clip_sigmas] * spread:
+            alarms |= ALARM.force_suspect
+    else:
+        s[s_at + STATE.suspect_sign] = 0.0
+    return alarms
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _repair_spike(s: NDArray[np.float64], tared: float, s_at: int = 0) -> None:
+    """After a suspect reading: was it a spike, or did the slope change (a touch)?
+
+    A spike leaves the next reading on the line before it; a change of slope (the force's
+    derivative jumps when the tube touches: P_fn has relative degree one) leaves it on the
+    line through the suspect reading. When the line before fits better, the suspect reading
+    is replaced in the history by that line's value, so it bends no later prediction.
+
+    Parameters
+    ----------
+    s
+        The supervisor's state; the history may be repaired, the suspect is cleared.
+    tared
+        The present reading, tared, N.
+    s_at
+        Where the supervisor lies inside a larger state vector.
+    """
+    s[s_at + STATE.suspect_sign] = 0.0
+    before = s[s_at + STATE.repair_force]
+    previous = s[s_at + STATE.repair_previous]
+    on_line_before = 2.0 * before - previous
+    on_line_through = 2.0 * s[s_at + STATE.force] - s[s_at + STATE.force_previous]
+    if abs(tared - on_line_before) < abs(tared - on_line_through):
+        s[s_at + STATE.force] = before
+        s[s_at + STATE.force_previous] = previous
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _negative_force(
+    p: NDArray[np.float64], s: NDArray[np.float64], tared: float, p_at: int = 0, s_at: int = 0
+) -> int:
+    """The tube can push but not pull: a mean force below zero is a sensor fault.
+
+    The low-passed tared force of a healthy sensor is at least its true force (>= 0) less
+    noise: its standard deviation is ``sigma sqrt(mean_variance)`` (the low-pass's share of
+    white noise, ``(1 - a)/(1 + a)``, and the tare's, one over the self-test's samples).
+    Below ``-negative_sigmas`` of it the reading is off: a bias or a drift downward.
+
+    Parameters
+    ----------
+    p, s
+        The supervisor's vectors; the mean is updated.
+    tared
+        The accepted reading, tared, N.
+    p_at, s_at
+        Where the supervisor lies inside larger vectors.
+
+    Returns
+    -------
+    int
+        ``force-negative`` or 0.
+    """
+    pole = p[p_at + PARAMS.mean_pole]
+    mean = pole * s[s_at + STATE.mean_force] + (1.0 - pole) * tared
+    s[s_at + STATE.mean_force] = mean
+    spread = s[s_at + STATE.noise] * math.sqrt(p[p_at + PARAMS.mean_variance])
+    if s[s_at + STATE.tested] != 0.0 and mean < -p[p_at + PARAMS.negative_sigmas] * spread:
+        return ALARM.force_negative
+    return 0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def screen_second_force(
+    p: NDArray[np.float64], s: NDArray[np.float64], p_at: int = 0, s_at: int = 0
+) -> int:
+    """Cross-check the second, diverse force channel against the accepted force.
+
+    The two channels measure one force; their difference is the sum of two independent white
+    noises and a calibration error of at most ``gain_tolerance`` times the force. Its
+    low-pass (the negative-force test's) has the standard deviation ``sqrt(sigma_1^2 +
+    sigma_2^2) sqrt((1 - a)/(1 + a))``; beyond ``disagree_sigmas`` of it, plus the
+    calibration allowance, one channel is wrong and the force is unknown. A second reading
+    that did not arrive or is not finite disagrees. Nothing is checked when the channel is
+    not fitted.
+
+    Parameters
+    ----------
+    p, s
+        The supervisor's vectors; the second reading is in ``s`` (``second_force``,
+        ``second_valid``), the difference's low-pass is updated.
+    p_at, s_at
+        Where the supervisor lies inside larger vectors.
+
+    Returns
+    -------
+    int
+        ``force-disagree`` or 0.
+    """
+    if p[p_at + PARAMS.second_enabled] == 0.0 or s[s_at + STATE.tested] == 0.0:
+        return 0
+    second = s[s_at + STATE.second_force]
+    if s[s_at + STATE.second_valid] == 0.0 or not math.isfinite(second):
+        return ALARM.force_disagree
+    force = s[s_at + STATE.force]
+    pole = p[p_at + PARAMS.mean_pole]
+    difference = pole * s[s_at + STATE.difference] + (1.0 - pole) * (force - second)
+    s[s_at + STATE.difference] = difference
+    sigma_1 = s[s_at + STATE.noise]
+    sigma_2 = p[p_at + PARAMS.second_noise]
+    spread = math.sqrt((sigma_1 * sigma_1 + sigma_2 * sigma_2) * (1.0 - pole) / (1.0 + pole))
+    allowed = p[p_at + PARAMS.disagree_sigmas] * spread + p[p_at + PARAMS.gain_tolerance] * abs(
+        second
+    )
+    if abs(difference) > allowed:
+        return ALARM.force_disagree
+    return 0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def watch_travel(
+    p: NDArray[np.float64], s: NDArray[np.float64], phase: int, p_at: int = 0, s_at: int = 0
+) -> int:
+    """Absolute travel bounds: the approach, and the travel toward the patient in contact.
+
+    ``phase`` is 1 in the approach, 2 while the tube is on the membrane, 0 otherwise; a new
+    phase anchors at the present position. The approach may move at most the expected gap
+    plus the head envelope's peak-to-peak and a margin; in contact the stage may advance at
+    most the head envelope's peak-to-peak, plus the deepest indentation of the softest
+    membrane and the margin, beyond the touch point. Further, the force reading cannot be
+    right: ``travel-limit``.
+
+    Parameters
+    ----------
+    p, s
+        The supervisor's vectors; the anchor is updated.
+    phase
+        0, 1 (approach) or 2 (in contact).
+    p_at, s_at
+        Where the supervisor lies inside larger vectors.
+
+    Returns
+    -------
+    int
+        ``travel-limit`` or 0.
+    """
+    position = s[s_at + STATE.position]
+    if phase != s[s_at + STATE.travel_phase]:
+        s[s_at + STATE.travel_phase] = phase
+        s[s_at + STATE.travel_anchor] = position
+    if phase == 0:
+        return 0
+    bound = p[p_at + PARAMS.approach_travel] if phase == 1 else p[p_at + PARAMS.contact_travel]
+    if position - s[s_at + STATE.travel_anchor] > bound:
+        return ALARM.travel_limit
+    return 0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -379,6 +708,8 @@ def screen_force(
             alarms |= ALARM.force_stuck
         elif s[s_at + STATE.history] >= 2.0:
             steps = int(s[s_at + STATE.suspect]) + 1
+            if steps == 1 and s[s_at + STATE.suspect_sign] != 0.0:
+                _repair_spike(s, tared, s_at)
             slope = s[s_at + STATE.force] - s[s_at + STATE.force_previous]
             innovation = tared - (s[s_at + STATE.force] + steps * slope)
             zero_band = innovation_threshold(p, s, 1, p_at, s_at)
@@ -387,6 +718,7 @@ def screen_force(
             else:  # still off the same prediction, the same way, by half the first jump
                 first = s[s_at + STATE.suspect_innovation]
                 off = innovation * first > 0.0 and abs(innovation) > 0.5 * abs(first)
+            separated = False
             velocity = (s[s_at + STATE.position] - s[s_at + STATE.position_previous]) / p[
                 p_at + PARAMS.period
             ]
@@ -394,6 +726,7 @@ def screen_force(
                 # the tube left the membrane: a viscoelastic membrane lags a fast withdrawal,
                 # so the force falls to zero at once; the slope before it means nothing now
                 off = False
+                separated = True
                 s[s_at + STATE.history] = 0.0
             if off:
                 if steps == 1:
@@ -404,6 +737,8 @@ def screen_force(
                 s[s_at + STATE.suspect] = steps
             else:
                 accepted = True
+                if steps == 1 and not separated:
+                    alarms |= _variance_and_suspect(p, s, innovation, p_at, s_at)
         else:
             accepted = True
         if accepted:
@@ -417,6 +752,7 @@ def screen_force(
             s[s_at + STATE.force_previous] = s[s_at + STATE.force]
             s[s_at + STATE.force] = tared
             s[s_at + STATE.history] = min(s[s_at + STATE.history] + 1.0, 2.0)
+            alarms |= _negative_force(p, s, tared, p_at, s_at)
     if accepted:
         s[s_at + STATE.missing_force] = 0.0
     else:
@@ -695,6 +1031,58 @@ def enter_safe_state(s: NDArray[np.float64], mode: int, cause: int, s_at: int = 
     s[s_at + STATE.hold_reference] = s[s_at + STATE.position]
     s[s_at + STATE.retract_started] = 0.0
     s[s_at + STATE.retract_elapsed] = 0.0
+    s[s_at + STATE.stop_left] = -1.0 if mode == DISABLE else 0.0  # armed by stop_command
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def stop_command(
+    p: NDArray[np.float64], s: NDArray[np.float64], p_at: int = 0, s_at: int = 0
+) -> float:
+    """The controlled stop of DISABLE: a bounded open-loop retract, then the drive off.
+
+    On entering DISABLE (the encoder lost, a stall, a retract that timed out) the drive is
+    not simply switched off on or near the membrane, where an unpowered USM holds the tube
+    against a head that moves: for ``stop_samples`` it is commanded ``stop_command`` (away
+    from the patient), without the encoder, as the drive's own watchdog retracts; then 0 and
+    off. The screening and its alarms go on throughout.
+
+    Parameters
+    ----------
+    p, s
+        The supervisor's vectors; the stop's countdown is advanced.
+    p_at, s_at
+        Where the supervisor lies inside larger vectors.
+
+    Returns
+    -------
+    float
+        The command, V (0 once the stop is over: the drive is then powered off).
+    """
+    if s[s_at + STATE.stop_left] < 0.0:  # just entered
+        s[s_at + STATE.stop_left] = p[p_at + PARAMS.stop_samples]
+    if s[s_at + STATE.stop_left] > 0.0:
+        s[s_at + STATE.stop_left] -= 1.0
+        return p[p_at + PARAMS.stop_command]
+    return 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def stopping(s: NDArray[np.float64], s_at: int = 0) -> bool:
+    """Whether DISABLE's open-loop retract is still under way (the drive still powered).
+
+    Parameters
+    ----------
+    s
+        The supervisor's state.
+    s_at
+        Where the supervisor lies inside a larger state vector.
+
+    Returns
+    -------
+    bool
+        True while the controlled stop runs.
+    """
+    return s[s_at + STATE.mode] == DISABLE and s[s_at + STATE.stop_left] != 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -808,6 +1196,13 @@ def apply_self_test(s: NDArray[np.float64], force_zero: float, noise: float, s_a
     s[s_at + STATE.force] -= shift
     s[s_at + STATE.force_previous] -= shift
     s[s_at + STATE.noise] = noise
+    # the zero-based tests start from the tared self-test's mean, 0 by construction (before
+    # the tare their low-pass followed raw readings, offset by the zero)
+    s[s_at + STATE.mean_force] = 0.0
+    s[s_at + STATE.difference] = 0.0
+    s[s_at + STATE.variance_sum] = 0.0
+    s[s_at + STATE.variance_count] = 0.0
+    s[s_at + STATE.tested] = 1.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -857,5 +1252,19 @@ DETECTED_BY: dict[str, int] = {
     | ALARM.contact_lost
     | ALARM.force_outlier
     | ALARM.force_step,
+    # the force-sensor faults a single channel cannot see in contact: the second channel,
+    # the physics (no pull, no travel beyond the envelope), the noise's statistics
+    "gain": ALARM.force_disagree
+    | ALARM.force_negative
+    | ALARM.travel_limit
+    | ALARM.force_trip
+    | ALARM.force_outlier
+    | ALARM.force_step,
+    "drift": ALARM.force_disagree | ALARM.force_negative | ALARM.travel_limit | ALARM.force_trip,
+    "stuck-noisy": ALARM.force_disagree | ALARM.travel_limit | ALARM.force_stuck,
+    "noise": ALARM.force_noise | ALARM.force_suspect | ALARM.force_outlier | ALARM.force_step,
+    "encoder-dropout": ALARM.position_invalid,
+    "encoder-scale": ALARM.travel_limit | ALARM.force_trip | ALARM.motion_excess,
+    "encoder-drift": ALARM.travel_limit | ALARM.force_trip | ALARM.motion_excess,
 }
 """The alarms that count as detecting each fault kind of :mod:`headmotion.plant.faults`."""

@@ -485,7 +485,7 @@ class DeviceSim:
         if self.k - 1 < self.hold_until:  # an overrun fault: this sample is not sent
             return
         s = self.rig.state
-        flags = wire.POSITION_VALID
+        flags = wire.POSITION_VALID if s[plant.STATE.encoder_valid] != 0.0 else 0
         flags |= wire.FORCE_VALID if s[plant.STATE.force_valid] != 0.0 else 0
         flags |= wire.DRIVE_ENABLED if (self.enable and not self.tripped) else 0
         flags |= wire.WATCHDOG_TRIPPED if self.tripped else 0
@@ -659,7 +659,8 @@ class SimDevice(Device):
         self.sample[FIELD.a] = s[plant.STATE.encoder_reading]
         self.sample[FIELD.b] = s[plant.STATE.force_reading]
         self.sample[FIELD.c] = s[plant.CUTTER]
-        flags = wire.POSITION_VALID | wire.DRIVE_ENABLED
+        flags = wire.DRIVE_ENABLED
+        flags |= wire.POSITION_VALID if s[plant.STATE.encoder_valid] != 0.0 else 0
         valid = s[plant.STATE.force_valid] != 0.0
         self.sample[FIELD.flags] = flags | (wire.FORCE_VALID if valid else 0)
         self.truth = {

@@ -26,6 +26,7 @@ phasors, the sub-step loads) is part of the state, so nothing is allocated per s
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -40,10 +41,12 @@ from headmotion.plant.contact import MembraneModel
 from headmotion.plant.cutter import CutterModel
 from headmotion.plant.faults import Fault, pack_faults
 from headmotion.plant.head import HeadMotion
-from headmotion.plant.noise import keyed_normal_pair, keyed_standard_normal
+from headmotion.plant.noise import keyed_normal_pair, keyed_standard_normal, splitmix64
 from headmotion.plant.sensors import SensorModel
 from headmotion.plant.stage import StageModel
 
+SECOND_STREAM = np.uint64(0x5EC0_5E45_0F0C_E5ED)
+"""Mixed into the noise key for the second force channel's own stream."""
 HEAD_RESYNC_STEPS = 1000
 """Head-motion phasors are recomputed exactly this often (control steps); in between they
 rotate, drifting by about 1e-13 over that span."""
@@ -58,6 +61,8 @@ class PlantParams(NamedTuple):
     contact: int = contact.N_PARAMS
     force_sensor: int = sensors.N_PARAMS
     encoder: int = sensors.N_PARAMS
+    second_sensor: int = sensors.N_PARAMS  # the second, diverse force channel
+    second_enabled: int = 1  # 1 when it is fitted (safety.second_sensor)
     cutter: int = cutter.N_PARAMS
     head: int = head.N_PARAMS  # the head-motion program, with its sub-step rotations
     faults: int = faults.N_PARAMS  # the device-side faults (none in the simulation kernel)
@@ -71,6 +76,8 @@ class PlantState(NamedTuple):
     force_reading: int = 1  # out: the force sensor's reading as sent, N
     force_valid: int = 1  # out: 1 when the force reading arrived
     encoder_reading: int = 1  # out: the encoder's reading as sent, mm
+    encoder_valid: int = 1  # out: 1 when the encoder reading arrived
+    second_reading: int = 1  # out: the second force channel's reading, N (NaN if none)
     stage: int = stage.N_STATE
     contact: int = contact.N_STATE
     cutter: int = cutter.N_STATE
@@ -131,6 +138,8 @@ def plant_params(
     p[span(PlantParams, "contact")] = MembraneModel.from_config(config).params()
     p[span(PlantParams, "force_sensor")] = SensorModel.force_sensor(config).params()
     p[span(PlantParams, "encoder")] = SensorModel.encoder(config).params()
+    p[span(PlantParams, "second_sensor")] = SensorModel.second_force_sensor(config).params()
+    p[PARAMS.second_enabled] = 1.0 if config.safety.second_sensor else 0.0
     p[span(PlantParams, "cutter")] = CutterModel.from_config(config).params()
     p[span(PlantParams, "head")] = head_program
     p[span(PlantParams, "faults")] = pack_faults(list(fault_list), ts)
@@ -259,7 +268,8 @@ def plant_sense(
     head, true_force, force_reading, force_valid, encoder_reading
         The membrane position (mm; re-synchronised every :data:`HEAD_RESYNC_STEPS`), the true
         contact force (N), the force reading (N) and whether it arrived, and the encoder
-        reading (mm).
+        reading (mm); whether the encoder reading arrived is left in the state
+        (``encoder_valid``).
     """
     t = k * p[PARAMS.control_period]
     head_now = s[STATE.head_position]
@@ -276,16 +286,28 @@ def plant_sense(
         noise_force = keyed_standard_normal(key, k)  # the same draw, without the unused other
     reading = sensors.sensor_reading(p, true_force, noise_force, PARAMS.force_sensor)
     force_valid = True
+    encoder_valid = True
     if with_faults:
-        reading, force_valid = faults.force_fault(p, s, k, reading, PARAMS.faults, STATE.faults)
+        clean = true_force + p[PARAMS.force_sensor + sensors.PARAMS.bias]
+        reading, force_valid = faults.force_fault(
+            p, s, k, reading, clean, PARAMS.faults, STATE.faults
+        )
     measured = sensors.sensor_reading(p, position, noise_position, PARAMS.encoder)
     if with_faults:
-        measured = faults.position_fault(p, k, measured, PARAMS.faults)
+        measured, encoder_valid = faults.position_fault(
+            p, s, k, measured, PARAMS.faults, STATE.faults
+        )
     s[STATE.head_position] = head_now
     s[STATE.true_force] = true_force
     s[STATE.force_reading] = reading
     s[STATE.force_valid] = 1.0 if force_valid else 0.0
     s[STATE.encoder_reading] = measured
+    s[STATE.encoder_valid] = 1.0 if encoder_valid else 0.0
+    second = math.nan
+    if p[PARAMS.second_enabled] != 0.0:  # its own noise: an independent stream
+        draw = keyed_standard_normal(splitmix64(key ^ SECOND_STREAM), k)
+        second = sensors.sensor_reading(p, true_force, draw, PARAMS.second_sensor)
+    s[STATE.second_reading] = second
     return head_now, true_force, reading, force_valid, measured
 
 

@@ -48,7 +48,12 @@ from headmotion.procedure import outcome, steps
 from headmotion.procedure import supervisor as sup
 from headmotion.procedure.controller import PARAMS as CONTROLLER_PARAMS
 from headmotion.procedure.controller import STATE as CONTROLLER
-from headmotion.procedure.controller import ControllerArrays, controller_sample, write_sample
+from headmotion.procedure.controller import (
+    ControllerArrays,
+    controller_sample,
+    write_sample,
+    write_second_force,
+)
 from headmotion.procedure.outcome import MAX_EVENTS, N_EVENT, ProcedureEvent, Verdict, step_time
 from headmotion.sim import plant
 from headmotion.sim.plant import plant_advance, plant_sense
@@ -172,8 +177,10 @@ def run_procedure(
     settle_steps: int,
     out: ProcedureOutputs,
     record_every: int,
+    min_steps: int = 0,
 ) -> None:
-    """Run one procedure, in place, until it has ended and settled or ``max_steps``.
+    """Run one procedure, in place, until it has ended and settled (and run ``min_steps``) or
+    ``max_steps``.
 
     Parameters
     ----------
@@ -192,6 +199,9 @@ def run_procedure(
         step.
     record_every
         The recording's decimation.
+    min_steps
+        The least run, control steps, however early the procedure has settled (a fault
+        campaign observes each run well after its fault).
     """
     cp = arrays.controller_p
     cs = arrays.controller_s
@@ -261,12 +271,14 @@ def run_procedure(
                 cs,
                 measured_position,
                 reading,
-                True,
+                plant_s[plant.STATE.encoder_valid] != 0.0,
                 force_valid,
                 period,
                 cutter_position,
                 sup.REQUEST_NONE,
             )
+            second = plant_s[plant.STATE.second_reading]
+            write_second_force(cs, second, math.isfinite(second))
             command = controller_sample(cp, cs)
             alarms = int(cs[SUPERVISOR + sup.STATE.alarms])
         else:
@@ -357,7 +369,7 @@ def run_procedure(
 
         if outcome.finished(cs):
             settled += 1
-            if settled > settle_steps:
+            if settled > settle_steps and k >= min_steps:
                 break
         else:
             settled = 0
@@ -383,7 +395,11 @@ def run_procedure(
 
 @njit(cache=True, parallel=True)
 def run_procedure_batch(
-    batch: ProcedureArrays, max_steps: int, settle_steps: int, out: ProcedureOutputs
+    batch: ProcedureArrays,
+    max_steps: int,
+    settle_steps: int,
+    out: ProcedureOutputs,
+    min_steps: int = 0,
 ) -> None:
     """Run many procedures in parallel, without time series.
 
@@ -391,7 +407,7 @@ def run_procedure_batch(
     ----------
     batch
         The procedures' bundles stacked (:func:`~headmotion.layout.stack_batch`).
-    max_steps, settle_steps
+    max_steps, settle_steps, min_steps
         As for :func:`run_procedure`, the same for every procedure.
     out
         The outputs stacked: one summary row, one detection table and one event log per
@@ -408,7 +424,7 @@ def run_procedure_batch(
             batch.seed[i],  # type: ignore[index]  # stacked: one int per scenario
         )
         outputs = ProcedureOutputs(out.summary[i], out.detections[i], out.events[i], out.record[i])
-        run_procedure(arrays, max_steps, settle_steps, outputs, 1)
+        run_procedure(arrays, max_steps, settle_steps, outputs, 1, min_steps)
 
 
 @dataclass
@@ -782,6 +798,7 @@ def run_procedures(
     scenarios: list[ProcedureScenario],
     chunk_size: int = 64,
     on_chunk: Callable[[int], None] | None = None,
+    observe: tuple[float, float] | None = None,
 ) -> list[ProcedureResult]:
     """Run many procedures on all cores with :func:`run_procedure_batch`, chunk by chunk.
 
@@ -795,6 +812,10 @@ def run_procedures(
         Procedures per batch.
     on_chunk
         Called with the number of procedures finished after each chunk (a progress bar).
+    observe
+        ``(still_s, after_fault_s)``: observe each run until it has finished and been still
+        for ``still_s``, and at least ``after_fault_s`` after its last fault starts (the
+        fault campaign); by default as :func:`step_limits`.
 
     Returns
     -------
@@ -802,10 +823,17 @@ def run_procedures(
         One per procedure, equal to those of :func:`simulate_procedure` one by one.
     """
     max_steps, settle_steps = step_limits(config)
+    ts = config.simulation.control_period_s
     results: list[ProcedureResult] = []
     for start in range(0, len(scenarios), chunk_size):
         chunk = scenarios[start : start + chunk_size]
         n = len(chunk)
+        min_steps = 0
+        if observe is not None:
+            settle_steps = round(observe[0] / ts)
+            last = max((f.time_s for s in chunk for f in s.faults), default=0.0)
+            min_steps = round((last + observe[1]) / ts)
+        longest = max(max_steps, min_steps + settle_steps + 1)
         batch = stack_batch([s.arrays for s in chunk])
         out = ProcedureOutputs(
             summary=np.zeros((n, N_SUMMARY)),
@@ -813,7 +841,7 @@ def run_procedures(
             events=np.zeros((n, MAX_EVENTS, N_EVENT)),
             record=np.zeros((n, 0, N_RECORD)),
         )
-        run_procedure_batch(batch, max_steps, settle_steps, out)
+        run_procedure_batch(batch, longest, settle_steps, out, min_steps)
         for i, scenario in enumerate(chunk):
             scenario.arrays = scenario.arrays._replace(
                 controller_s=batch.controller_s[i], plant_s=batch.plant_s[i]
