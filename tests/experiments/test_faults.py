@@ -17,6 +17,10 @@ from headmotion.experiments.faults import (
     run_campaign,
 )
 
+# whole campaigns: one worker, and room for a cold compile at load 10+ on 2 cores (the
+# fixtures timed out at 600 s there)
+pytestmark = [pytest.mark.xdist_group("campaigns"), pytest.mark.timeout(1500)]
+
 
 @pytest.fixture(scope="module")
 def config():
