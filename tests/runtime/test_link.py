@@ -313,6 +313,7 @@ def test_device_ignores_other_peers_and_bad_commands(device_sim, tmp_path: Path)
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
 @given(st.lists(st.binary(min_size=0, max_size=wire.MAX_PACKET + 4), min_size=1, max_size=8))
+@pytest.mark.xdist_group("fuzzed-device")
 def test_fuzzed_datagrams_never_stop_the_device(device_sim_for_fuzz, datagrams) -> None:
     """Random datagrams from an unknown peer: the device neither stops nor answers them."""
     sim, sender = device_sim_for_fuzz
@@ -325,10 +326,36 @@ def test_fuzzed_datagrams_never_stop_the_device(device_sim_for_fuzz, datagrams) 
         sender.recv(256)
 
 
+@pytest.mark.xdist_group("fuzzed-device")
+def test_after_fuzzed_datagrams_the_device_still_pairs(device_sim_for_fuzz) -> None:
+    """The same device as the fuzz test's (the same worker, :func:`pytest.mark.xdist_group`),
+    sent a seeded burst of garbage of its own, so the check holds in any order: alive, a valid
+    HELLO still pairs, nothing moved."""
+    sim, sender = device_sim_for_fuzz
+    rng = np.random.default_rng(15)
+    for _ in range(200):
+        data = rng.integers(0, 256, int(rng.integers(0, wire.MAX_PACKET + 5)), np.uint8)
+        if len(data) >= 8 and bytes(data[:2]) == b"HM" and data[3] == wire.HELLO:
+            continue
+        sender.sendto(data.tobytes(), ("127.0.0.1", sim.port))
+    buf, _ = wire.packet_buffer()
+    n = wire.encode_hello(buf, 0, 0, 1_000_000)
+    sender.setblocking(True)
+    sender.settimeout(WAIT_S)  # it has every fuzzed datagram to get through first
+    sender.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
+    answer = sender.recv(256)
+    assert answer[:2] == b"HM" and answer[3] == wire.HELLO
+    assert zlib.crc32(answer[:-4]) == int.from_bytes(answer[-4:], "little")
+    summary = sim.stop()
+    assert sim.process.returncode in (0, -2, 130), sim.process.returncode
+    assert summary["periods"] == 0
+    assert summary["packets"]["received"] >= 1
+    assert np.isfinite(summary["position_mm"])
+
+
 @pytest.fixture(scope="module")
 def device_sim_for_fuzz(tmp_path_factory) -> Any:
-    """One device-sim for all the fuzz examples, a socket that sends them (non-blocking), and
-    at the end the check that it still pairs: alive, a valid HELLO answered, nothing moved."""
+    """One device-sim for all the fuzz examples, and a socket that sends them (non-blocking)."""
     from tests.runtime.conftest import DeviceSimProcess
 
     sim = DeviceSimProcess([])
@@ -336,25 +363,10 @@ def device_sim_for_fuzz(tmp_path_factory) -> Any:
     sender.bind(("127.0.0.1", 0))
     sender.setblocking(False)
     yield sim, sender
-    try:
-        buf, _ = wire.packet_buffer()
-        n = wire.encode_hello(buf, 0, 0, 1_000_000)
-        sender.setblocking(True)
-        sender.settimeout(WAIT_S)  # it has every fuzzed datagram to get through first
-        sender.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
-        answer = sender.recv(256)
-        assert answer[:2] == b"HM" and answer[3] == wire.HELLO
-        assert zlib.crc32(answer[:-4]) == int.from_bytes(answer[-4:], "little")
-        summary = sim.stop()
-        assert sim.process.returncode in (0, -2, 130), sim.process.returncode
-        assert summary["periods"] == 0
-        assert summary["packets"]["received"] > 0
-        assert np.isfinite(summary["position_mm"])
-    finally:
-        sender.close()
-        if sim.process.poll() is None:
-            sim.process.kill()
-            sim.process.wait()
+    sender.close()
+    if sim.process.poll() is None:
+        sim.process.kill()
+        sim.process.wait()
 
 
 def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
