@@ -160,3 +160,18 @@ def test_run_lockstep_from_the_command_line(device_sim, tmp_path: Path) -> None:
     end = [e for e in events if e[1] == "run" and e[2] == "end"]
     last_t = (expected.timeseries.shape[0] - 1) * config.simulation.control_period_s
     assert len(end) == 1 and end[0][0] == pytest.approx(last_t, abs=1e-9)
+
+
+def test_a_device_in_lockstep_sleeps_in_its_socket_even_when_asked_to_spin() -> None:
+    """``--spin`` keeps a core busy to answer within µs of a deadline; lock-step has none, and
+    a spinning lock-step device only took a core from the controller it waits for."""
+    from headmotion.runtime.devicesim import DeviceSim
+
+    config = load_config()
+    motion = parse_head_motion(config.procedure.head_motion)
+    for lockstep, spins in ((False, True), (True, False)):
+        device = DeviceSim(config, motion, spin=True, lockstep=lockstep)
+        try:
+            assert device.spin is spins
+        finally:
+            device.socket.close()

@@ -136,6 +136,7 @@ class DeviceSim:
         Where the JSON event lines go.
     spin
         Poll the socket instead of sleeping in it (a busy core, answers within microseconds).
+        Real time only: in lock-step nothing waits on a deadline, so it sleeps in the socket.
     lockstep
         Advance one period per command, with no clock and no watchdog (see the module notes).
     """
@@ -154,7 +155,7 @@ class DeviceSim:
         lockstep: bool = False,
     ) -> None:
         self.config = config
-        self.spin = spin
+        self.spin = spin and not lockstep  # a busy core buys nothing without deadlines
         self.lockstep = lockstep
         self.fresh_rig, self.noise_key = device_plant(config, head_motion, fault_list, seed)
         self.rig = self._fresh()
