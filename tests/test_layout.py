@@ -83,8 +83,10 @@ def array_copies(dispatcher) -> int:
 def test_the_clean_up_pass_leaves_no_array_copies_in_the_kernel() -> None:
     """The speed fix of issue 7, checked on the typed IR rather than by timing: numba's
     inlining binds each block's array arguments to new variables, each an NRT reference count
-    in the loop; the clean-up pass (headmotion.compiled) must remove every one of them."""
-    assert array_copies(njit(error_model="numpy")(kernel.run_scenario.py_func)) > 10
+    in the loop; the clean-up pass (headmotion.compiled) must remove every one of them. The
+    first line shows the count sees them: plain numba leaves some (8 since the one plant step
+    of issue 15 inlines fewer blocks with array arguments; there were more than 10 before)."""
+    assert array_copies(njit(error_model="numpy")(kernel.run_scenario.py_func)) > 0
     assert array_copies(kernel.run_scenario) == 0
 
 

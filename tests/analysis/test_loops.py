@@ -107,12 +107,17 @@ def test_learning_mode_is_the_lead_mode_plus_the_frozen_canceller(paper_config) 
 
 def test_the_models_are_built_once_per_configuration(paper_config, monkeypatch) -> None:
     """A second call with the same configuration, or one that differs only in the true
-    membrane, builds nothing (counted by the LQR solves); its loops equal a fresh build's."""
+    membrane, builds nothing (counted by the Riccati solves of the LQR and the Kalman
+    designs); its loops equal a fresh build's."""
+    import scipy.linalg
+
     import headmotion.analysis.loops as loops
 
     calls = []
-    solve = loops.motion_gains
-    monkeypatch.setattr(loops, "motion_gains", lambda config: calls.append(1) or solve(config))
+    solve = scipy.linalg.solve_continuous_are
+    monkeypatch.setattr(
+        scipy.linalg, "solve_continuous_are", lambda *a, **k: calls.append(1) or solve(*a, **k)
+    )
     monkeypatch.setattr(loops, "_MEMO", type(loops._MEMO)())
     first = LoopModels.from_config(paper_config)
     built = len(calls)
