@@ -851,6 +851,14 @@ class RuntimeConfig(Section):
     watchdog_retract_mm: float = param(
         5.0, "mm", "assumption A20", "how far the drive's own retract backs away", gt=0.0
     )
+    watchdog_retract_timeout_s: float = param(
+        2.0,
+        "s",
+        "assumption A20",
+        "device side: the drive's own retract ends after this long even if it has not backed "
+        "watchdog_retract_mm (a stuck stage), and the drive is turned off",
+        gt=0.0,
+    )
     late_margin: float = param(
         0.8,
         "-",

@@ -310,7 +310,9 @@ def run(
             link.close()
     finally:
         if run_log is not None:
-            run_log.event(float(status.values[6]), "run", "end")  # the last sample's time
+            # the last sample's time on the device's clock (the status's, if the run raised)
+            end_t_s = result.end_t_s if "result" in locals() else float(status.values[6])
+            run_log.event(end_t_s, "run", "end")
             run_log.close()
     summary = result.summary()
     if json_output:
@@ -511,7 +513,7 @@ def log_recover(
     ] = None,
     json_output: JsonOption = False,
 ) -> None:
-    """Read a torn MCAP up to its last complete record and write a complete file."""
+    """Read a torn MCAP up to its last complete chunk and write a complete file."""
     from headmotion.runtime.logs import ROW, read_samples, write_samples_mcap
 
     _, mcap_path = _log_directory(path)
@@ -523,6 +525,7 @@ def log_recover(
         "samples": len(rows),
         "complete": recovered.complete,
         "last_t_s": float(rows[-1, ROW.t_s]) if len(rows) else None,
+        "chunks": recovered.chunks,
         "error": recovered.error,
         "out": str(target),
     }
@@ -530,4 +533,12 @@ def log_recover(
         typer.echo(json.dumps(document))
         return
     state = "complete" if recovered.complete else f"torn ({recovered.error})"
-    stdout_console().print(f"{mcap_path}: {state}; {len(rows)} samples recovered into {target}.")
+    where = (
+        f"from chunks 1 to {recovered.chunks}, the last ending at t = "
+        f"{recovered.last_chunk_end_s:.3f} s"
+        if recovered.chunks
+        else "(no complete chunk)"
+    )
+    stdout_console().print(
+        f"{mcap_path}: {state}; {len(rows)} samples recovered {where}, into {target}."
+    )

@@ -47,7 +47,7 @@ class DeviceError(UserError):
 
 @dataclass
 class PacketCounts:
-    """What happened to the packets a device received."""
+    """What happened to the packets a device (or device-sim) received (docs/protocol.md)."""
 
     received: int = 0
     used: int = 0
@@ -57,14 +57,22 @@ class PacketCounts:
     bad_checksum: int = 0
     malformed: int = 0
     bad_key: int = 0
-    unknown_peer: int = 0
+    replayed: int = 0  # another session's, or a seq not above the last accepted (in its window)
+    invalid: int = 0  # well formed and fresh, but out of range (a command, a clock going back)
+    unknown_peer: int = 0  # strangers: datagrams from any address but the peer's
     refused: int = 0  # sends or receives the OS refused (port unreachable) after pairing
 
     @property
     def rejected(self) -> int:
         """Every packet that arrived and was dropped, for whatever reason."""
         return (
-            self.duplicate + self.bad_checksum + self.malformed + self.bad_key + self.unknown_peer
+            self.duplicate
+            + self.bad_checksum
+            + self.malformed
+            + self.bad_key
+            + self.replayed
+            + self.invalid
+            + self.unknown_peer
         )
 
     def as_dict(self) -> dict[str, int]:
@@ -78,19 +86,86 @@ class PacketCounts:
         return {**asdict(self), "rejected": self.rejected}
 
     def count_status(self, status: int) -> None:
-        """Count a packet the decoder refused.
+        """Count a packet :meth:`headmotion.runtime.protocol.Link.check` refused.
 
         Parameters
         ----------
         status
-            The decoder's status (:data:`headmotion.runtime.protocol.STATUS_NAMES`).
+            The status (:data:`headmotion.runtime.protocol.STATUS_NAMES`).
         """
         if status == wire.BAD_CHECKSUM:
             self.bad_checksum += 1
         elif status == wire.BAD_KEY:
             self.bad_key += 1
+        elif status == wire.REPLAYED:
+            self.replayed += 1
         else:
             self.malformed += 1
+
+
+SO_MEMINFO = 55  # linux/sock_diag: the socket's memory counters, SK_MEMINFO_DROPS at index 8
+SK_MEMINFO_DROPS = 8
+
+
+class StrangerCounter:
+    """A second socket on a connected socket's port that takes, and counts, every datagram
+    not from the peer.
+
+    Linux delivers a datagram to the connected socket whose peer sent it before any socket
+    of the port's ``SO_REUSEPORT`` group that is not connected, so strangers land here and
+    never in the connected socket's queue. The receive buffer is the smallest the kernel
+    allows: a flood costs the kernel a drop each, and the loop nothing. The count is what was
+    read plus the kernel's drop counter (``SO_MEMINFO``), exact either way.
+
+    Parameters
+    ----------
+    address
+        The (host, port) the connected socket is bound to, with ``SO_REUSEPORT``.
+    """
+
+    def __init__(self, address: tuple[str, int]) -> None:
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)
+        self.socket.bind(address)
+        self.socket.setblocking(False)
+        self.read = 0
+        self._buffer = bytearray(wire.MAX_PACKET + 1)
+
+    def drops(self) -> int:
+        """Datagrams the kernel dropped for want of room in this socket's buffer."""
+        try:
+            raw = self.socket.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * (SK_MEMINFO_DROPS + 1))
+        except OSError:
+            return 0
+        return int.from_bytes(raw[4 * SK_MEMINFO_DROPS : 4 * SK_MEMINFO_DROPS + 4], "little")
+
+    def drain(self, limit: int = 256) -> int:
+        """Read and discard up to ``limit`` waiting datagrams; returns the total count.
+
+        Parameters
+        ----------
+        limit
+            Most datagrams read.
+
+        Returns
+        -------
+        int
+            Every stranger so far: read plus dropped by the kernel.
+        """
+        for _ in range(limit):
+            try:
+                self.socket.recv_into(self._buffer)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            self.read += 1
+        return self.read + self.drops()
+
+    def close(self) -> None:
+        """Release the socket."""
+        self.socket.close()
 
 
 class Device(ABC):
@@ -140,6 +215,9 @@ class Device(ABC):
     def close(self) -> None:  # noqa: B027 - most devices have nothing to release
         """Release the device."""
 
+    def count_strangers(self) -> None:  # noqa: B027 - only a device on a network has strangers
+        """Bring ``counts.unknown_peer`` up to date (outside the loop's periods)."""
+
     def __enter__(self) -> Device:
         self.open()
         return self
@@ -181,21 +259,24 @@ def parse_device_url(url: str) -> tuple[str, int]:
 
 
 class UdpDevice(Device):
-    """A device on the other end of the wire protocol, over UDP.
+    """A device on the other end of the wire protocol (version 2), over UDP.
 
-    The socket is *connected* to the device's address: the kernel drops datagrams from any
-    other sender before they reach the loop, and an unreachable port is reported at once.
+    The socket is *connected* to the device's address: the kernel hands it only the device's
+    datagrams, and an unreachable port is reported at once. A second socket on the same port
+    (:class:`StrangerCounter`) takes every other sender's, so strangers are counted
+    (``unknown_peer``) without ever reaching the loop.
 
     Parameters
     ----------
     address
         The device's (host, port).
     control_period_s
-        The control period, announced in the HELLO.
+        The control period, announced in the HELLO; a device with another is refused.
     bind
         Local address to bind (default 127.0.0.1; another needs ``key``).
     key
-        Shared key: every packet then carries an HMAC-SHA256 tag, checked on receipt.
+        The key file's bytes: every packet then carries an HMAC-SHA256 tag made with the
+        session's key, derived from it and both HELLOs' nonces.
     answer_timeout_s
         How long to wait for the device to answer the HELLO.
     lockstep
@@ -220,21 +301,23 @@ class UdpDevice(Device):
         self.key = key
         self.answer_timeout_s = answer_timeout_s
         self.url = f"udp://{address[0]}:{address[1]}"
+        self.period_ns = round(control_period_s * 1e9)
         self._socket: socket.socket | None = None
-        self._rx, self._rx_words = wire.packet_buffer()
-        self._tx, self._tx_words = wire.packet_buffer()
-        self._fields = np.zeros(wire.N_FIELDS)
-        self._expected = -1  # the seq of the sample that answers the last command
+        self._strangers: StrangerCounter | None = None
+        self._strangers_counted = 0
+        self.link = wire.Link(key)
+        self._fields = self.link.fields
+        self._expected = -1  # the seq of the command whose answer is awaited
         self._unanswered = np.full(LATE_WINDOW, -1, dtype=np.int64)  # commands not answered
+        self._last_time_ns = -1.0  # the time of the last sample accepted
         self._start_ns = time.monotonic_ns()
         self._paired = False  # after pairing, socket errors are counted, not raised
 
-    def _send(self, n: int) -> None:
+    def _send(self, n: int, with_key_file: bool = False) -> None:
         assert self._socket is not None
-        if self.key is not None:
-            n = wire.add_tag(self._tx, n, self.key)
+        n = self.link.tag(n, with_key_file)
         try:
-            self._socket.send(self._tx[:n])  # type: ignore[arg-type]  # a numpy buffer
+            self._socket.send(self.link.tx[:n])  # type: ignore[arg-type]  # a numpy buffer
         except OSError as exc:
             if not self._paired:
                 raise DeviceError(f"{self.url}: cannot send to it ({exc.strerror})") from None
@@ -247,7 +330,7 @@ class UdpDevice(Device):
         # past the deadline, still take an answer that is already waiting
         self._socket.settimeout(remaining * 1e-9 if remaining > 0 else 0.0)
         try:
-            return self._socket.recv_into(self._rx)  # type: ignore[arg-type]  # a numpy buffer
+            return self._socket.recv_into(self.link.rx)  # type: ignore[arg-type]  # a numpy buffer
         except (TimeoutError, BlockingIOError):
             return -1
         except OSError:
@@ -259,51 +342,71 @@ class UdpDevice(Device):
             self.counts.refused += 1
             return -1
 
-    def _decode(self, n: int) -> int:
-        keyed = self.key is not None
-        status = int(wire.decode(self._rx, self._rx_words, n, keyed, self._fields))
-        if status == wire.OK and keyed and not wire.verify_tag(self._rx, n, self.key or b""):
-            status = wire.BAD_KEY
-        return status
-
     def open(self) -> None:
-        """Pair: send HELLO until the device answers with HELLO, within the answer timeout."""
+        """Pair: send HELLO (one nonce) until the device answers with its HELLO, within the
+        answer timeout; a device in the other mode or with another period is refused."""
         try:
             self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             self._socket.bind((self.bind, 0))
+            self._strangers = StrangerCounter(self._socket.getsockname())
             self._socket.connect(self.address)
         except OSError as exc:
             raise DeviceError(f"{self.url}: cannot open a socket to it ({exc.strerror})") from None
-        period_ns = round(self.control_period_s * 1e9)
         give_up = time.monotonic_ns() + round(self.answer_timeout_s * 1e9)
         flags = wire.LOCKSTEP if self.lockstep else 0
+        attempt = 0
         while time.monotonic_ns() < give_up:
-            self._send(int(wire.encode_hello(self._tx, flags, self._now(), period_ns)))
+            n = wire.encode_hello(
+                self.link.tx, attempt, self._now(), 0, self.period_ns, self.link.nonce, flags
+            )
+            attempt += 1
+            self._send(int(n), with_key_file=True)
             wait_until = min(give_up, time.monotonic_ns() + 100_000_000)
             while (n := self._receive(wait_until)) >= 0:
-                if self._decode(n) == wire.OK and self._fields[FIELD.kind] == wire.HELLO:
-                    device_lockstep = bool(int(self._fields[FIELD.seq]) & wire.LOCKSTEP)
-                    if device_lockstep != self.lockstep:
-                        raise DeviceError(
-                            f"{self.url} is in lock-step (headmotion device-sim --lockstep): "
-                            "give run --lockstep too"
-                            if device_lockstep
-                            else f"{self.url} runs in real time: run --lockstep needs "
-                            "headmotion device-sim --lockstep"
-                        )
-                    self._paired = True
-                    return
+                status = self.link.check(n)
+                if status != wire.OK or self._fields[FIELD.kind] != wire.HELLO:
+                    self.counts.received += 1
+                    self.counts.count_status(status if status != wire.OK else wire.BAD_FIELD)
+                    continue
+                self._refuse_mismatch()
+                if self.link.offered is None:
+                    continue  # a refusal in the same mode and period: cannot happen, ignored
+                self.link.session_key, self.link.session = self.link.offered
+                self.link.last_seq = -1
+                self.link.next_seq = 0
+                self._paired = True
+                return
         raise DeviceError(
             f"{self.url} did not answer within {self.answer_timeout_s:g} s "
             "(is headmotion device-sim or the rig running there?)"
         )
 
+    def _refuse_mismatch(self) -> None:
+        """One line when the device's HELLO says another mode or another period."""
+        device_lockstep = bool(int(self._fields[FIELD.flags]) & wire.LOCKSTEP)
+        if device_lockstep != self.lockstep:
+            raise DeviceError(
+                f"{self.url} is in lock-step (headmotion device-sim --lockstep): "
+                "give run --lockstep too"
+                if device_lockstep
+                else f"{self.url} runs in real time: run --lockstep needs "
+                "headmotion device-sim --lockstep"
+            )
+        device_period = int(self._fields[FIELD.a])
+        if device_period != self.period_ns:
+            raise DeviceError(
+                f"{self.url} runs with a period of {device_period} ns, this run with "
+                f"{self.period_ns} ns (simulation.control_period_s = {self.control_period_s:g}): "
+                "they must be equal"
+            )
+
     def _now(self) -> int:
         return time.monotonic_ns() - self._start_ns
 
     def read(self, deadline_ns: int) -> bool:
-        """Wait for the sample answering the last command; late and repeated answers are
-        counted, not used.
+        """Wait for the sample answering the last command; late, repeated and replayed
+        answers are counted, not used.
 
         Parameters
         ----------
@@ -321,18 +424,22 @@ class UdpDevice(Device):
             if n < 0:
                 return False
             self.counts.received += 1
-            status = self._decode(n)
+            status = self.link.check(n)
             if status != wire.OK:
                 self.counts.count_status(status)
                 continue
             if self._fields[FIELD.kind] != wire.SAMPLE:
-                self.counts.malformed += 1
+                self.counts.malformed += 1  # a HELLO again, after pairing
                 continue
-            seq = int(self._fields[FIELD.seq])
-            if seq != self._expected:
+            if self._fields[FIELD.time_ns] <= self._last_time_ns:
+                self.counts.invalid += 1  # the device's clock went back: the sample is refused
+                continue
+            self._last_time_ns = self._fields[FIELD.time_ns]
+            answers = int(self._fields[FIELD.answers])
+            if answers != self._expected:
                 # an answer to an older command: late if that one went unanswered, else a repeat
-                slot = seq % len(self._unanswered)
-                if self._unanswered[slot] == seq:
+                slot = answers % len(self._unanswered)
+                if self._unanswered[slot] == answers:
                     self._unanswered[slot] = -1
                     self.counts.lost -= 1
                     self.counts.late += 1
@@ -346,12 +453,13 @@ class UdpDevice(Device):
         return False
 
     def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
-        """Send command ``seq``; an unanswered previous command counts as lost, for now.
+        """Send the next command; an unanswered previous command counts as lost, for now.
 
         Parameters
         ----------
         seq
-            The command's sequence number.
+            The loop's period number (informative: the wire's seq is the session's own
+            counter, which the loop's follows from 0, one per command).
         stage_v
             The stage command, V.
         cutter_target_mm
@@ -362,19 +470,31 @@ class UdpDevice(Device):
         if self._expected >= 0:  # the previous command was never answered: lost, for now
             self._unanswered[self._expected % len(self._unanswered)] = self._expected
             self.counts.lost += 1
-        self._expected = seq & 0xFFFFFFFF
+        head = self.link.stamp(self._now())
+        self._expected = int(head[0]) & 0xFFFFFFFF
         n = wire.encode_command(
-            self._tx,
-            self._tx_words,
-            seq,
-            self._now(),
+            self.link.tx,
+            self.link.tx_words,
+            head,
             stage_v,
             cutter_target_mm,
             wire.ENABLE if enable else 0,
         )
         self._send(int(n))
 
+    def count_strangers(self) -> None:
+        """Add the strangers that came to this run's port since the last call."""
+        if self._strangers is None:
+            return
+        total = self._strangers.drain()
+        self.counts.unknown_peer += total - self._strangers_counted
+        self._strangers_counted = total
+
     def close(self) -> None:
+        if self._strangers is not None:
+            self.count_strangers()
+            self._strangers.close()
+            self._strangers = None
         if self._socket is not None:
             self._socket.close()
             self._socket = None

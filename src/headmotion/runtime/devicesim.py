@@ -69,12 +69,14 @@ from headmotion.plant.faults import Fault
 from headmotion.plant.head import HeadMotion
 from headmotion.plant.noise import stream_key
 from headmotion.runtime import protocol as wire
-from headmotion.runtime.device import Device, PacketCounts
+from headmotion.runtime.device import Device, PacketCounts, StrangerCounter
 from headmotion.sim import plant
 from headmotion.sim.plant import PlantArrays, plant_period
 
 FIELD = wire.FIELD
 MAX_DATAGRAMS_PER_WAKE = 64
+SEEN_NONCES = 4096
+"""Controllers' HELLO nonces remembered, so that a HELLO of a past session is a replay."""
 
 
 def print_json(event: dict[str, Any]) -> None:
@@ -165,13 +167,25 @@ class DeviceSim:
         self.invalid_commands = 0
         self.send_errors = 0
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         self.socket.bind((bind, port))
         self.port = self.socket.getsockname()[1]
+        # after the first pairing the socket is connected to the peer, and every other
+        # sender's datagrams go to this second socket: counted, read only when a new pairing
+        # is allowed
+        self.strangers: StrangerCounter | None = None
+        self._strangers_counted = 0
         self.stop = threading.Event()
-        self._rx, self._rx_words = wire.packet_buffer()
-        self._tx, self._tx_words = wire.packet_buffer()
-        self._fields = np.zeros(wire.N_FIELDS)
+        self.link = wire.Link(key)
+        self._rx, self._rx_words = self.link.rx, self.link.rx_words
+        self._tx, self._tx_words = self.link.tx, self.link.tx_words
+        self._fields = self.link.fields
         self.peer: tuple[str, int] | None = None
+        self.peer_nonce = b""  # the controller's nonce of this session
+        self.device_nonce = np.zeros(wire.NONCE_SIZE, dtype=np.uint8)
+        self.seen_nonces: dict[bytes, None] = {}  # controllers' nonces of past pairings
+        self.trip_ns = 0
+        self.retract_reason = ""
         self.command = 0.0
         self.cutter_target = config.cutter.in_tube_mm
         self.enable = False
@@ -201,19 +215,20 @@ class DeviceSim:
         time."""
         rig = self.rig
         plant_period(rig.params, rig.state.copy(), rig.head_samples, self.noise_key, 0, 0.0, 0.0)
-        wire.decode(self._rx, self._rx_words, 0, False, self._fields)
-        wire.encode_hello(self._tx, 0, 0, 0)
-        wire.encode_sample(self._tx, self._tx_words, 0, 0, 0.0, 0.0, 0.0, 0)
+        n = wire.encode_hello(self._tx, 0, 0, 0, 0, self.device_nonce, 0)
+        wire.frame(self._rx, n, False, 0)
+        wire.decode(self._tx, self._tx_words, n, False, self._fields)
+        wire.encode_sample(self._tx, self._tx_words, self.link.head, 0.0, 0.0, 0.0, 0, 0)
         ts = self.config.simulation.control_period_s
         fault_kinds.late_steps(rig.params, 0, ts, plant.PARAMS.faults)
 
-    def _send(self, n: int) -> None:
-        if self.peer is None:
+    def _send(self, n: int, to: tuple[str, int] | None = None, with_key_file: bool = False) -> None:
+        to = to or self.peer
+        if to is None:
             return
-        if self.key is not None:
-            n = wire.add_tag(self._tx, n, self.key)
+        n = self.link.tag(n, with_key_file)
         try:
-            self.socket.sendto(self._tx[:n], self.peer)  # type: ignore[call-overload]  # numpy buffer
+            self.socket.sendto(self._tx[:n], to)  # type: ignore[call-overload]  # numpy buffer
         except OSError:
             self.send_errors += 1  # the controller is gone: the watchdog will act
 
@@ -227,6 +242,13 @@ class DeviceSim:
             time.sleep(remaining * 1e-9)
 
     def _receive(self, deadline_ns: int) -> None:
+        """Wait for the peer's datagrams until ``deadline_ns`` (see :meth:`_receive_peer`);
+        then, when a new pairing is allowed, read what strangers sent."""
+        self._receive_peer(deadline_ns)
+        if self.strangers is not None and self._may_pair_again():
+            self._take_strangers()
+
+    def _receive_peer(self, deadline_ns: int) -> None:
         """Wait for a datagram until ``deadline_ns``, then take every one waiting.
 
         With ``spin`` the wait polls the socket instead of sleeping in it: a core is kept
@@ -259,32 +281,42 @@ class DeviceSim:
                     return
                 except OSError:
                     continue
-            self.counts.received += 1
-            keyed = self.key is not None
-            status = int(wire.decode(self._rx, self._rx_words, n, keyed, self._fields))
-            if status == wire.OK and keyed and not wire.verify_tag(self._rx, n, self.key or b""):
-                status = wire.BAD_KEY
-            if status != wire.OK:
-                self.counts.count_status(status)
-                continue
-            kind = int(self._fields[FIELD.kind])
-            if self.peer is None or (
-                kind == wire.HELLO and address != self.peer and self._may_pair_again()
-            ):
-                if kind == wire.HELLO:
-                    self._pair(address, int(self._fields[FIELD.seq]))
-                else:
-                    self.counts.unknown_peer += 1
-                continue
-            if address != self.peer:
+            self._handle(n, address)
+
+    def _handle(self, n: int, address: tuple[str, int]) -> None:
+        """One datagram: the sender first (a stranger costs nothing more), then the checks of
+        :meth:`headmotion.runtime.protocol.Link.check`, then the packet's meaning."""
+        self.counts.received += 1
+        if self.peer is None or address != self.peer:
+            # only a HELLO may come from another address, and only when it may pair
+            if n < 4 or self._rx[3] != wire.HELLO or not self._may_pair_again():
                 self.counts.unknown_peer += 1
+                return
+        status = self.link.check(n)
+        if status != wire.OK:
+            self.counts.count_status(status)
+            return
+        kind = int(self._fields[FIELD.kind])
+        if kind == wire.HELLO:
+            self._hello(address)
+        elif kind == wire.COMMAND:
+            self._take_command()
+        else:
+            self.counts.malformed += 1  # a SAMPLE, to a device
+
+    def _take_strangers(self) -> None:
+        """Read what other senders sent, while a new pairing is allowed: a HELLO may be a new
+        controller's (the socket holds only a few datagrams: a flood is dropped and counted
+        by the kernel, and a controller sends its HELLO again every 100 ms)."""
+        assert self.strangers is not None
+        for _ in range(MAX_DATAGRAMS_PER_WAKE):
+            try:
+                n, address = self.strangers.socket.recvfrom_into(self._rx)  # type: ignore[arg-type]
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
                 continue
-            if kind == wire.HELLO:
-                self._answer_hello()
-            elif kind == wire.COMMAND:
-                self._take_command()
-            else:
-                self.counts.malformed += 1
+            self._handle(n, address)
 
     @property
     def watchdog_ns(self) -> int:
@@ -301,32 +333,64 @@ class DeviceSim:
         enabled the drive and has been silent for ``runtime.silence_timeout_s``, after which
         a runtime takes a silent device for gone (a start that failed must not keep the
         device from the next)."""
-        if self.lockstep or self.tripped:
+        if self.peer is None or self.lockstep or self.tripped:
             return True
         silent_ns = time.monotonic_ns() - self.last_valid_ns
         return not self.commanded and silent_ns > self.config.runtime.silence_timeout_s * 1e9
 
-    def _pair(self, address: tuple[str, int], session_flags: int) -> None:
-        if bool(session_flags & wire.LOCKSTEP) != self.lockstep:
-            # the controller runs in the other mode: it is told this one, and not paired
+    def _hello(self, address: tuple[str, int]) -> None:
+        """A valid HELLO: the session's again, a replay, a refusal or a new session."""
+        nonce = self._rx[wire.HEADER_SIZE + wire.HELLO_AT.nonce :][: wire.NONCE_SIZE].tobytes()
+        if address == self.peer and nonce == self.peer_nonce:
+            self._answer_hello()  # the answer was lost on the way: the same answer again
+            return
+        if nonce in self.seen_nonces:
+            self.counts.replayed += 1  # a controller's HELLO of a past session
+            return
+        if not self._may_pair_again():
+            self.refused_pairings += 1  # the paired address, with a new nonce, mid-session
+            return
+        flags, period_ns = int(self._fields[FIELD.flags]), int(self._fields[FIELD.a])
+        reason = ""
+        if bool(flags & wire.LOCKSTEP) != self.lockstep:
+            reason = (
+                "the controller is in real time and this device in lock-step"
+                if self.lockstep
+                else "the controller is in lock-step and this device in real time"
+            )
+        elif period_ns != self.period_ns:
+            reason = (
+                f"the controller's period is {period_ns} ns and this device's {self.period_ns} ns"
+            )
+        if reason:
+            # told this device's mode and period (session 0: no session), and not paired
             self.refused_pairings += 1
             self.report(
-                {
-                    "event": "refused",
-                    "peer": f"{address[0]}:{address[1]}",
-                    "reason": "the controller is in real time and this device in lock-step"
-                    if self.lockstep
-                    else "the controller is in lock-step and this device in real time",
-                }
+                {"event": "refused", "peer": f"{address[0]}:{address[1]}", "reason": reason}
             )
-            peer, self.peer = self.peer, address
-            self._answer_hello()
-            self.peer = peer
+            mode = wire.LOCKSTEP if self.lockstep else 0
+            n = wire.encode_hello(self._tx, 0, 0, 0, self.period_ns, wire.new_nonce(), mode)
+            self._send(int(n), to=address, with_key_file=True)
             return
-        self.peer = address
+        self._pair(address, nonce)
+
+    def _pair(self, address: tuple[str, int], nonce: bytes) -> None:
+        """A new session with the controller at ``address``: fresh keys, rig and clock."""
+        self.seen_nonces[nonce] = None
+        while len(self.seen_nonces) > SEEN_NONCES:
+            del self.seen_nonces[next(iter(self.seen_nonces))]
+        self.peer_nonce = nonce
+        self.device_nonce = wire.new_nonce()
+        self.link.begin(nonce, self.device_nonce.tobytes())
+        if self.peer != address:
+            self.peer = address
+            self.socket.connect(address)  # the kernel sends every other sender elsewhere
+            if self.strangers is None:
+                self.strangers = StrangerCounter(self.socket.getsockname())
         self.tripped = False
         self.commanded = False
         self.retracted = False
+        self.retract_reason = ""
         self.schedule_ns = 0
         # a fresh session: the rig at rest and the clock from zero
         self.rig = self._fresh()
@@ -350,16 +414,22 @@ class DeviceSim:
         self._answer_hello()
 
     def _answer_hello(self) -> None:
+        """The session's HELLO: the device's nonce, its period and mode, the session id, and
+        time 0 (the session clock's start, the clock of every sample)."""
         flags = wire.LOCKSTEP if self.lockstep else 0
-        self._send(int(wire.encode_hello(self._tx, flags, self._now(), self.period_ns)))
+        n = wire.encode_hello(
+            self._tx, 0, 0, self.link.session, self.period_ns, self.device_nonce, flags
+        )
+        self._send(int(n))
 
     def _take_command(self) -> None:
         stage_v = float(self._fields[FIELD.a])
         cutter_target = float(self._fields[FIELD.b])
         limit = self.config.stage.command_limit_v
-        if not (math.isfinite(stage_v) and abs(stage_v) <= limit and math.isfinite(cutter_target)):
-            self.invalid_commands += 1
-            self.counts.malformed += 1
+        cutter = self.config.cutter
+        if not (abs(stage_v) <= limit and cutter.home_mm <= cutter_target <= cutter.out_mm):
+            self.invalid_commands += 1  # fresh and well formed, but out of range: not applied
+            self.counts.invalid += 1
             return
         self.counts.used += 1
         if self.tripped:  # the watchdog holds the drive until a new pairing
@@ -452,19 +522,28 @@ class DeviceSim:
             return self.command if self.enable else 0.0
         if self.retracted:
             return 0.0
-        if position <= self.trip_position - self.config.runtime.watchdog_retract_mm:
+        runtime = self.config.runtime
+        timeout_periods = round(runtime.watchdog_retract_timeout_s * 1e9 / self.period_ns)
+        if position <= self.trip_position - runtime.watchdog_retract_mm:
+            self.retract_reason = "distance"
+        elif position <= self.config.stage.travel_min_mm:
+            self.retract_reason = "end-of-travel"  # it can go no further back
+        elif self.k - self.trip_k >= timeout_periods:
+            self.retract_reason = "timeout"  # stuck: the drive is turned off all the same
+        if self.retract_reason:
             self.retracted = True
             self.report(
                 {
                     "event": "retracted",
+                    "reason": self.retract_reason,
                     "t_s": self._now() * 1e-9,
-                    "since_trip_ms": (now_ns - self.last_valid_ns) * 1e-6,
+                    "since_command_ms": (now_ns - self.last_valid_ns) * 1e-6,
                     "periods_since_trip": self.k - self.trip_k,  # on the rig's own clock
                     "position_mm": position,
                 }
             )
             return 0.0
-        return -self.config.runtime.watchdog_retract_v
+        return -runtime.watchdog_retract_v
 
     def _period(self, command: float) -> None:
         """Advance the plant one control period with ``command`` and sense the next sample."""
@@ -481,7 +560,8 @@ class DeviceSim:
         self.k += 1
 
     def _reply(self, seq: int, missed: bool) -> None:
-        """Send the latest sample as the answer to command ``seq``."""
+        """Send the latest sample as the answer to command ``seq`` (its ``answers``; the
+        sample's own seq is the device's counter)."""
         if self.k - 1 < self.hold_until:  # an overrun fault: this sample is not sent
             return
         s = self.rig.state
@@ -493,11 +573,11 @@ class DeviceSim:
         n = wire.encode_sample(
             self._tx,
             self._tx_words,
-            seq,
-            (self.k - 1) * self.period_ns,  # the sampling instant on the rig's clock
+            self.link.stamp((self.k - 1) * self.period_ns),  # its sampling instant, session clock
             s[plant.STATE.encoder_reading],
             s[plant.STATE.force_reading],
             s[plant.CUTTER],
+            seq,
             flags,
         )
         self._send(int(n))
@@ -581,7 +661,7 @@ class DeviceSim:
         event = {
             "event": "summary",
             "periods": periods,
-            "packets": self.counts.as_dict(),
+            "packets": self._packet_counts(),
             "invalid_commands": self.invalid_commands,
             "command_misses": self.command_misses,
             "watchdog_tripped": self.tripped,
@@ -595,9 +675,19 @@ class DeviceSim:
         self.report(event)
         return event
 
+    def _packet_counts(self) -> dict[str, int]:
+        """The counts, with the strangers the second socket took or the kernel dropped."""
+        if self.strangers is not None:
+            total = self.strangers.drain()
+            self.counts.unknown_peer += total - self._strangers_counted
+            self._strangers_counted = total
+        return self.counts.as_dict()
+
     def close(self) -> None:
-        """Release the socket."""
+        """Release the sockets."""
         self.socket.close()
+        if self.strangers is not None:
+            self.strangers.close()
 
 
 class SimDevice(Device):

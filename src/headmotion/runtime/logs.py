@@ -4,13 +4,18 @@ A run's log directory holds:
 
 ``timeseries.mcap``
     Every sample, on the channel ``/device`` with the JSON schema :data:`SAMPLE_SCHEMA`
-    (Foxglove opens it). Written unchunked, record by record, and flushed to disk at least every
-    ``runtime.log_flush_s``: a crash loses at most that much, and ``headmotion log recover``
-    reads a torn file up to its last complete record.
+    (Foxglove and ``@mcap/core`` open it). Strict JSON: a value that is not a number (the
+    readings of a missed sample) is ``null``, and ``fresh`` says whether the sample arrived.
+    Written in uncompressed chunks, one closed and fsync'd every ``runtime.log_flush_s``
+    whatever else happens, with chunk indexes and a summary when the log is closed: a crash
+    loses at most the chunk in progress, and ``headmotion log recover`` reads a torn file up
+    to its last complete chunk.
 ``events.sqlite``
-    SQLite in WAL mode, one commit per event (``events``): state changes, alarms and run
-    markers; the run's config (TOML) with its SHA-256 and the software versions (``run``); and
-    one row per time-series flush with the number of samples on disk then (``flushes``).
+    SQLite in WAL mode: state changes, alarms and run markers (``events``); the run's config
+    (TOML) with its SHA-256 and the software versions (``run``); and one row per time-series
+    flush with the number of samples on disk then (``flushes``). The events queued since the
+    last flush go in with that flush's row, one transaction per flush, however many there
+    are (an alarm storm costs one commit, not one per event).
 ``safety.reserve``
     Space allocated at the start. When the disk is full, the time series stops, an alarm is
     raised, and the safety events go on into this file in fixed 256-byte slots.
@@ -25,6 +30,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import json
+import math
 import os
 import queue
 import sqlite3
@@ -71,9 +77,15 @@ ROW_FIELDS = field_names(LogRow)
 CHANNEL = "/device"
 SAMPLE_SCHEMA: dict[str, Any] = {
     "title": "headmotion.Sample",
-    "description": "One control period of headmotion run: the device's sample and the command",
+    "description": "One control period of headmotion run: the device's sample and the command. "
+    "A value that is not a number (the readings of a missed sample) is null; fresh says "
+    "whether the sample arrived.",
     "type": "object",
-    "properties": {name: {"type": "number"} for name in ROW_FIELDS},
+    "properties": {
+        **{name: {"type": ["number", "null"]} for name in ROW_FIELDS},
+        "fresh": {"type": "boolean"},
+    },
+    "required": [*ROW_FIELDS, "fresh"],
 }
 RESERVE_SLOT = 256
 TIMESERIES = "timeseries.mcap"
@@ -178,7 +190,7 @@ class RunLog:
         reserve_bytes: int,
         disk_budget_bytes: int | None = None,
     ) -> None:
-        from mcap.writer import Writer
+        from mcap.writer import CompressionType, Writer
 
         self.directory = Path(directory)
         try:
@@ -213,7 +225,8 @@ class RunLog:
         }
         self._db.executemany("INSERT OR REPLACE INTO run VALUES (?, ?)", run_rows.items())
         self._db.commit()
-        self._writer = Writer(self._file, use_chunking=False, use_summary_offsets=False)
+        # uncompressed chunks, closed at each flush (never by size): what is on disk is whole
+        self._writer = Writer(self._file, chunk_size=1 << 40, compression=CompressionType.NONE)
         self._writer.start(profile="", library=f"headmotion {software_versions()['headmotion']}")
         schema = self._writer.register_schema(
             name="headmotion.Sample",
@@ -223,7 +236,7 @@ class RunLog:
         self._channel = self._writer.register_channel(
             topic=CHANNEL, message_encoding="json", schema_id=schema
         )
-        self._file.flush()
+        self._writer.flush()
         self.ring = np.zeros((ring_samples, N_ROW))
         self.head = 0  # rows the loop has written
         self.written = 0  # rows on their way to disk
@@ -272,17 +285,16 @@ class RunLog:
     # -- the writer thread ----------------------------------------------------------------
 
     def _run(self) -> None:
-        last_flush = time.monotonic()
+        next_flush = time.monotonic() + self._flush_s
         while not self._stop.is_set():
-            self._stop.wait(min(self._flush_s / 4.0, 0.025))
+            # on a fixed schedule, whatever the event rate: rows are encoded in between
+            self._stop.wait(max(min(next_flush - time.monotonic(), 0.025), 0.0))
             self._drain_rows()
-            self._drain_events()
-            if time.monotonic() - last_flush >= self._flush_s:
+            if time.monotonic() >= next_flush:
                 self._flush()
-                last_flush = time.monotonic()
+                next_flush = max(next_flush + self._flush_s, time.monotonic())
         self._drain_rows()
         self._flush()
-        self._drain_events()
 
     def _drain_rows(self) -> None:
         head = self.head
@@ -296,12 +308,11 @@ class RunLog:
             while self.written < head:
                 row = self.ring[self.written % len(self.ring)]
                 stamp = max(round(float(row[ROW.t_s]) * 1e9), 0)
-                message = dict(zip(ROW_FIELDS, row.tolist(), strict=True))
                 self._writer.add_message(
                     channel_id=self._channel,
                     log_time=stamp,
                     publish_time=stamp,
-                    data=json.dumps(message, allow_nan=True).encode("utf-8"),
+                    data=message_json(row),
                     sequence=int(row[ROW.seq]) & 0xFFFFFFFF,
                 )
                 self.written += 1
@@ -309,44 +320,41 @@ class RunLog:
             self._disk_full(exc)
 
     def _flush(self) -> None:
+        """Close the chunk in progress and fsync it; then the events and the flush's row, in
+        one transaction."""
+        if not self.disk_full:
+            try:
+                self._writer.flush()  # the chunk in progress is closed: on disk it is whole
+                os.fsync(self._file.fileno())
+                self.flushed = self.written
+            except OSError as exc:
+                self._disk_full(exc)
+        events = []
+        while True:
+            try:
+                events.append(self._events.get_nowait())
+            except queue.Empty:
+                break
         if self.disk_full:
+            for event in events:
+                self._reserve_write(event)
             return
-        try:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-        except OSError as exc:
-            self._disk_full(exc)
-            return
-        self.flushed = self.written
         t_s = (
             float(self.ring[(self.written - 1) % len(self.ring), ROW.t_s]) if self.written else 0.0
         )
         try:
-            self._db.execute(
-                "INSERT INTO flushes VALUES (?, ?, ?)", (self.flushed, t_s, time.time())
-            )
-            self._db.commit()
-        except sqlite3.Error as exc:
-            self._disk_full(exc)
-
-    def _drain_events(self) -> None:
-        while True:
-            try:
-                event = self._events.get_nowait()
-            except queue.Empty:
-                return
-            if self.disk_full:
-                self._reserve_write(event)
-                continue
-            try:
-                self._db.execute(
+            with self._db:  # one transaction: every event since the last flush, and the flush
+                self._db.executemany(
                     "INSERT INTO events (t_s, wall_time, kind, state, alarm, detail) "
                     "VALUES (?, ?, ?, ?, ?, ?)",
-                    event,
+                    events,
                 )
-                self._db.commit()
-            except sqlite3.Error as exc:
-                self._disk_full(exc)
+                self._db.execute(
+                    "INSERT INTO flushes VALUES (?, ?, ?)", (self.flushed, t_s, time.time())
+                )
+        except sqlite3.Error as exc:
+            self._disk_full(exc)
+            for event in events:
                 self._reserve_write(event)
 
     def _disk_full(self, exc: BaseException) -> None:
@@ -379,7 +387,7 @@ class RunLog:
         self._thread.join()
         if not self.disk_full:
             try:
-                self._writer.finish()
+                self._writer.finish()  # the chunk indexes, the summary and the footer
                 self._file.flush()
                 os.fsync(self._file.fileno())
             except OSError as exc:
@@ -389,20 +397,48 @@ class RunLog:
         self._db.close()
 
 
+def message_json(row: NDArray[np.float64]) -> bytes:
+    """One row as the strict JSON of :data:`SAMPLE_SCHEMA`: ``null`` for what is not a number.
+
+    Parameters
+    ----------
+    row
+        One row of :data:`ROW`.
+
+    Returns
+    -------
+    bytes
+        The message, UTF-8.
+    """
+    values = row.tolist()
+    message: dict[str, Any] = {
+        name: (value if math.isfinite(value) else None)
+        for name, value in zip(ROW_FIELDS, values, strict=True)
+    }
+    message["fresh"] = math.isfinite(values[ROW.position_mm]) or math.isfinite(values[ROW.force_n])
+    return json.dumps(message, allow_nan=False).encode("utf-8")
+
+
 # -- reading a log back -----------------------------------------------------------------------
 
 
 @dataclass
 class Recovered:
-    """The samples read back from a time-series file, and whether it was complete."""
+    """The samples read back from a time-series file, and how far the file was whole."""
 
     rows: NDArray[np.float64]
     complete: bool
     error: str = ""
+    chunks: int = 0  # complete chunks read
+    last_chunk_end_s: float = math.nan  # the last sample time of the last complete chunk
+
+
+def _row(message: dict[str, Any]) -> list[float]:
+    return [math.nan if (v := message.get(name)) is None else float(v) for name in ROW_FIELDS]
 
 
 def read_samples(path: str | Path) -> Recovered:
-    """Every sample of a ``timeseries.mcap``, up to its last complete record if it is torn.
+    """Every sample of a ``timeseries.mcap``, up to its last complete chunk if it is torn.
 
     Parameters
     ----------
@@ -412,7 +448,7 @@ def read_samples(path: str | Path) -> Recovered:
     Returns
     -------
     Recovered
-        The rows and whether the file was complete.
+        The rows, whether the file was complete, and how many whole chunks it held.
 
     Raises
     ------
@@ -420,8 +456,8 @@ def read_samples(path: str | Path) -> Recovered:
         When the file cannot be read or is not an MCAP file.
     """
     from mcap.exceptions import McapError
-    from mcap.records import Message
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
     path = Path(path)
     try:
@@ -429,20 +465,34 @@ def read_samples(path: str | Path) -> Recovered:
     except OSError as exc:
         raise UserError(f"{path}: cannot read it ({exc.strerror})") from None
     rows: list[list[float]] = []
+    chunks = 0
+    last_end = math.nan
     complete, error = True, ""
     with handle:
         try:
-            for record in StreamReader(handle, skip_magic=False).records:
-                if isinstance(record, Message):
-                    message = json.loads(record.data)
-                    rows.append([float(message.get(name, np.nan)) for name in ROW_FIELDS])
+            for record in StreamReader(handle, skip_magic=False, emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    # a chunk is yielded only once it has been read whole
+                    found = [
+                        _row(json.loads(inner.data))
+                        for inner in breakup_chunk(record)
+                        if isinstance(inner, Message)
+                    ]
+                    rows.extend(found)
+                    chunks += 1
+                    if found:
+                        last_end = found[-1][ROW.t_s]
+                elif isinstance(record, Message):  # an unchunked file (older logs)
+                    rows.append(_row(json.loads(record.data)))
         except (McapError, EOFError, ValueError, UnicodeDecodeError, OSError) as exc:
             if not rows and "magic" in str(exc).lower():
                 raise UserError(f"{path}: not an MCAP file ({exc})") from None
             complete, error = False, f"{type(exc).__name__}: {exc}"
         except Exception as exc:
             complete, error = False, f"{type(exc).__name__}: {exc}"
-    return Recovered(np.array(rows, dtype=float).reshape(-1, N_ROW), complete, error)
+    return Recovered(
+        np.array(rows, dtype=float).reshape(-1, N_ROW), complete, error, chunks, last_end
+    )
 
 
 def write_samples_mcap(path: str | Path, rows: NDArray[np.float64]) -> None:
@@ -455,12 +505,12 @@ def write_samples_mcap(path: str | Path, rows: NDArray[np.float64]) -> None:
     rows
         Rows of :data:`ROW`.
     """
-    from mcap.writer import Writer
+    from mcap.writer import CompressionType, Writer
 
     from headmotion.io import atomic_path
 
     with atomic_path(path) as temporary, temporary.open("wb") as handle:
-        writer = Writer(handle)
+        writer = Writer(handle, compression=CompressionType.NONE)
         writer.start(profile="", library="headmotion log recover")
         schema = writer.register_schema(
             name="headmotion.Sample",
@@ -474,7 +524,7 @@ def write_samples_mcap(path: str | Path, rows: NDArray[np.float64]) -> None:
                 channel_id=channel,
                 log_time=stamp,
                 publish_time=stamp,
-                data=json.dumps(dict(zip(ROW_FIELDS, row.tolist(), strict=True))).encode("utf-8"),
+                data=message_json(row),
                 sequence=int(row[ROW.seq]) & 0xFFFFFFFF,
             )
         writer.finish()

@@ -249,8 +249,10 @@ def warm_up(config: Config, mode: Mode) -> None:
     outcome.event(-1, -1, 0, 0, 0, 0)
     buf, words = wire.packet_buffer()
     fields = np.zeros(wire.N_FIELDS)
-    wire.encode_hello(buf, 0, 0, 0)
-    n = wire.encode_command(buf, words, 0, 0, 0.0, 0.0, 0)
+    link = wire.Link(None)
+    n = wire.encode_hello(buf, 0, 0, 0, 0, link.nonce, 0)
+    n = wire.encode_command(buf, words, link.stamp(0), 0.0, 0.0, 0)
+    wire.frame(buf, n, False, 1)
     wire.decode(buf, words, n, False, fields)
 
 
@@ -383,6 +385,7 @@ def run_loop(
                 f"the device answered at most {best} of {SYNC_SAMPLES} consecutive commands "
                 f"on time in {config.runtime.answer_timeout_s:g} s"
             )
+    device.count_strangers()  # outside the periods: the strangers of the sync are left behind
     device.counts = type(device.counts)()  # the counts start with the controller
     first_ns = int(sample[FIELD.time_ns])
     previous = (-1, -1)
@@ -450,6 +453,10 @@ def run_loop(
                 note(t_s, "alarm", "", "log-disk-full")
             lateness = wake - (start + seq * period_ns)
             if log is not None or on_sample is not None:
+                # a missed row has its own seq and time: the period's, on the device's clock
+                row[ROW.seq] = seq
+                skipped = round((wake - last_fresh) / period_ns) * period_ns
+                row[ROW.t_s] = t_s if fresh else (last_time_ns + skipped) / 1e9
                 fill_row(row, sample, command, arrays, lateness, compute, fresh)
                 if log is not None:
                     log.record(row)
@@ -527,6 +534,7 @@ def run_loop(
         gc.unfreeze()
         if realtime:
             release_realtime()
+    device.count_strangers()
     verdict = outcome.device_verdict(cs, hold_force)
     return RunResult(
         samples=samples,
@@ -561,7 +569,8 @@ def fill_row(
     Parameters
     ----------
     row
-        The row (:data:`~headmotion.runtime.logs.ROW`), written.
+        The row (:data:`~headmotion.runtime.logs.ROW`), written but for its ``t_s`` and
+        ``seq``, which the loop sets (a missed row has the period's own).
     sample
         The device's sample (:data:`~headmotion.runtime.protocol.FIELD`).
     command
@@ -574,8 +583,6 @@ def fill_row(
         Whether the sample arrived this period.
     """
     ss, ps, cs = arrays.supervisor_s, arrays.procedure_s, arrays.state
-    row[ROW.t_s] = sample[FIELD.time_ns] / 1e9
-    row[ROW.seq] = sample[FIELD.seq]
     row[ROW.position_mm] = sample[FIELD.a] if fresh else math.nan
     row[ROW.force_n] = sample[FIELD.b] if fresh else math.nan
     row[ROW.cutter_mm] = sample[FIELD.c] if fresh else math.nan
