@@ -12,8 +12,30 @@ Measured:
    rate, no work and no socket, for ``--sleep-duration`` s, its lateness measured as the
    runtime measures its own; then the ratios runtime / plain sleep at p50 and p99.
 
+3. the same run with the run's log (``RunLog``: its writer thread in this process, sharing the
+   loop's GIL), measured in the same invocation, first: the loop's jitter with the helper
+   thread ("log thread in process") against the loop alone ("loop alone"), which is what the
+   process split of issue 18 (logging and telemetry in a process of their own, fed by a ring
+   in shared memory) is to give the loop. That split is not built yet: the "loop alone" row is
+   the target it would reach, measured.
+
 The run starts against a fresh device-sim up to ``--attempts`` times when the device does not
 answer the loop's first commands (``DeviceError``); failed starts are reported.
+
+``--flood RATE`` adds, to the run of the loop alone, a stranger on another local port that
+sends RATE valid-looking COMMANDs a second (with a random session id) to device-sim's port for
+``--flood-s`` s (default 5), starting 1 s into the run: the on-time answers (used and not late,
+of the periods) and device-sim's ``unknown_peer`` count are reported (issue 18: 50 000/s for
+5 s, on-time answers ≥ 99 %, no watchdog trip).
+
+``--trials N`` instead runs the acceptance loop of issue 18: ``N`` runs of ``headmotion run``
+(``--kind hold-force``: ``--hold-force --duration D``; ``procedure``: ``--procedure``;
+``lockstep``: ``--lockstep --procedure`` against ``device-sim --lockstep``, its commands
+compared with the batch simulator's) against a fresh ``headmotion device-sim``, each in its own
+processes, recording the steal time of every CPU from ``/proc/stat`` every 10 ms across each
+run. A failed run that coincides with a steal gap over 20 ms (one CPU's steal growing by more
+than 20 ms within one sampling interval) is reported as such, with the gap, and repeated; no
+other failure is excused.
 
 Targets (issue: on this machine, without real-time privileges): 0 lost packets, p99 jitter
 ≤ 250 µs, overruns ≤ 0.1 % of the periods. Real-time scheduling is asked for only with
@@ -24,6 +46,8 @@ Usage::
 
     python benchmarks/runtime.py [--duration 60] [--sleep-duration 10] [--realtime] [--spin]
                                  [--port N] [--attempts 5] [--json]
+    python benchmarks/runtime.py --trials 10 --kind hold-force|procedure|lockstep
+                                 [--duration 60] [--realtime] [--spin] [--json]
 """
 
 from __future__ import annotations
@@ -92,7 +116,9 @@ def parse_events(text: str) -> list[dict[str, Any]]:
 
 
 @contextlib.contextmanager
-def device_sim(port: int, spin: bool, serve_s: float) -> Iterator[dict[str, Any]]:
+def device_sim(
+    port: int, spin: bool, serve_s: float, lockstep: bool = False
+) -> Iterator[dict[str, Any]]:
     """``python -m headmotion device-sim`` on ``port``, listening; stopped on the way out.
 
     Yields a dict that gets ``"events"`` (every JSON line device-sim printed, its summary
@@ -110,6 +136,8 @@ def device_sim(port: int, spin: bool, serve_s: float) -> Iterator[dict[str, Any]
     ]
     if spin:
         command.append("--spin")
+    if lockstep:
+        command.append("--lockstep")
     info: dict[str, Any] = {"command": command, "events": []}
     with tempfile.TemporaryFile() as errors:
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=errors)
@@ -165,19 +193,39 @@ def stop(process: subprocess.Popen[bytes]) -> bytes:
     return rest or b""
 
 
-def measure_runtime(config: Config, port: int, duration_s: float, realtime: bool) -> dict[str, Any]:
-    """``run_loop`` against the device-sim on ``port``: its numbers."""
+def measure_runtime(
+    config: Config, port: int, duration_s: float, realtime: bool, with_log: bool = False
+) -> dict[str, Any]:
+    """``run_loop`` against the device-sim on ``port`` (with the run's log and its writer
+    thread when ``with_log``): its numbers."""
+    from headmotion.runtime.logs import RunLog
+
     link = UdpDevice(
         (HOST, port),
         config.simulation.control_period_s,
         HOST,
         answer_timeout_s=config.runtime.answer_timeout_s,
     )
-    link.open()
-    try:
-        result = run_loop(link, config, MODE, True, duration_s, realtime=realtime)
-    finally:
-        link.close()
+    runtime = config.runtime
+    with tempfile.TemporaryDirectory() as folder:
+        log = (
+            RunLog(
+                folder,
+                config,
+                runtime.log_ring_samples,
+                runtime.log_flush_s,
+                runtime.log_reserve_bytes,
+            )
+            if with_log
+            else None
+        )
+        link.open()
+        try:
+            result = run_loop(link, config, MODE, True, duration_s, log=log, realtime=realtime)
+        finally:
+            link.close()
+            if log is not None:
+                log.close()
     periods = result.samples + result.missed
     packets = {
         key: result.packets[key]
@@ -289,22 +337,45 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     warm_up(config, MODE)  # the controller compiled (or loaded) before the device is opened
     serve_s = args.duration + config.runtime.end_timeout_s + DEVICE_SIM_SPARE_S
     failures: list[str] = []
-    while True:
-        # a fresh device-sim each attempt: one paired with a controller that never enabled
-        # the drive does not take another
-        port = args.port or free_udp_port()
-        try:
-            with device_sim(port, args.spin, serve_s) as sim:
-                runtime = measure_runtime(config, port, args.duration, args.realtime)
-            break
-        except DeviceError as exc:
-            failures.append(str(exc))
-            if len(failures) >= args.attempts:
-                raise BenchmarkError(
-                    f"the runtime did not start against device-sim in {len(failures)} "
-                    f"attempt{'s' if len(failures) > 1 else ''}: " + "; ".join(failures)
-                ) from None
+    measured: dict[bool, dict[str, Any]] = {}
+    for with_log in (True, False):  # the helper thread first, then the loop alone
+        while True:
+            # a fresh device-sim each attempt: one paired with a controller that never
+            # enabled the drive does not take another
+            port = args.port or free_udp_port()
+            try:
+                with device_sim(port, args.spin, serve_s) as sim:
+                    if args.flood and not with_log:
+                        with flood(port, args.flood, args.flood_s, 1.0) as flooded:
+                            measured[with_log] = measure_runtime(
+                                config, port, args.duration, args.realtime, with_log
+                            )
+                    else:
+                        measured[with_log] = measure_runtime(
+                            config, port, args.duration, args.realtime, with_log
+                        )
+                break
+            except DeviceError as exc:
+                failures.append(str(exc))
+                if len(failures) >= args.attempts:
+                    raise BenchmarkError(
+                        f"the runtime did not start against device-sim in {len(failures)} "
+                        f"attempt{'s' if len(failures) > 1 else ''}: " + "; ".join(failures)
+                    ) from None
+    runtime = measured[False]
     checked = targets(runtime)
+    summary = device_summary(sim["events"])
+    flood_report = None
+    if args.flood:
+        on_time = runtime["samples"] - runtime["packets"]["late"]
+        flood_report = {
+            "rate": args.flood,
+            "seconds": args.flood_s,
+            "sent": flooded["sent"],
+            "device_unknown_peer": (summary or {}).get("packets", {}).get("unknown_peer"),
+            "on_time_percent": 100.0 * on_time / runtime["periods"] if runtime["periods"] else None,
+            "watchdog_tripped": (summary or {}).get("watchdog_tripped"),
+        }
     return {
         "duration_s": args.duration,
         "sleep_duration_s": args.sleep_duration,
@@ -319,6 +390,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             "failed_starts": failures,
         },
         "runtime": runtime,
+        "runtime_with_log_thread": measured[True],
+        "flood": flood_report,
         "plain_sleep": plain,
         "jitter_ratio_p50": ratio(runtime["jitter_us"]["p50"], plain["jitter_us"]["p50"]),
         "jitter_ratio_p99": ratio(runtime["jitter_us"]["p99"], plain["jitter_us"]["p99"]),
@@ -359,6 +432,14 @@ def print_report(results: dict[str, Any]) -> None:
         f"overruns {runtime['overruns']} of {runtime['periods']} periods "
         f"({runtime['overrun_percent']:.3f} %)",
     )
+    logged = results["runtime_with_log_thread"]
+    jitter_row(
+        "runtime + log thread in process",
+        logged["jitter_us"],
+        f"overruns {logged['overruns']} of {logged['periods']} periods "
+        f"({logged['overrun_percent']:.3f} %), missed {logged['missed']}, "
+        f"lost {logged['packets']['lost']}",
+    )
     jitter_row(
         f"plain time.sleep, {results['sleep_duration_s']:g} s",
         plain["jitter_us"],
@@ -372,6 +453,10 @@ def print_report(results: dict[str, Any]) -> None:
     print(
         f"  {'ratio runtime / plain sleep':<30} {times(results['jitter_ratio_p50']):>9} "
         f"{times(results['jitter_ratio_p99']):>9}"
+    )
+    print(
+        "  (the first row is the loop alone, what the process split is to give it; the log "
+        "thread row is the loop as it ships, with its writer thread in the same process)"
     )
     print()
     packets = runtime["packets"]
@@ -406,7 +491,212 @@ def print_report(results: dict[str, Any]) -> None:
             f"  {label:<30} {value.format(target['measured']):>9}   "
             f"{limit.format(target['limit']):<8} {'PASS' if target['passed'] else 'FAIL'}"
         )
+    if results.get("flood"):
+        f = results["flood"]
+        print(
+            f"Flood: {f['sent']} stranger datagrams in {f['seconds']:g} s at {f['rate']:g}/s to "
+            f"device-sim's port; device-sim counted {f['device_unknown_peer']} unknown_peer; "
+            f"on-time answers {f['on_time_percent']:.2f} % of the periods (target ≥ 99 %); "
+            f"watchdog tripped: {f['watchdog_tripped']}"
+        )
     print(f"\nThis run took {results['seconds']:.0f} s.")
+
+
+FLOODER = """
+import socket, struct, sys, time, zlib
+port, rate, seconds = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+body = struct.pack("<2sBBIQQddII", b"HM", 2, 3, 1, 0, 0x1234567, 5.0, 0.0, 1, 0)
+packet = body + struct.pack("<I", zlib.crc32(body))
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+start = time.monotonic()
+sent = 0
+while True:
+    now = time.monotonic() - start
+    if now >= seconds:
+        break
+    due = int(now * rate)
+    while sent < due:
+        s.sendto(packet, ("127.0.0.1", port))
+        sent += 1
+    time.sleep(0.0005)
+print(sent)
+"""
+
+
+@contextlib.contextmanager
+def flood(port: int, rate: float, seconds: float, delay_s: float) -> Iterator[dict[str, Any]]:
+    """A stranger flooding ``port`` at ``rate`` datagrams a second, in its own process, from
+    ``delay_s`` on for ``seconds``; yields a dict that gets ``sent``."""
+    info: dict[str, Any] = {"sent": 0, "rate": rate, "seconds": seconds}
+    process = subprocess.Popen(
+        [
+            "sh",
+            "-c",
+            f'sleep {delay_s:g}; exec "$0" -c "$1" {port} {rate:g} {seconds:g}',
+            sys.executable,
+            FLOODER,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        yield info
+    finally:
+        out, _ = process.communicate(timeout=seconds + delay_s + STOP_TIMEOUT_S * 6)
+        with contextlib.suppress(ValueError):
+            info["sent"] = int(out.strip() or 0)
+
+
+class StealSampler:
+    """Samples every CPU's steal time from ``/proc/stat`` every ``interval_s`` in a thread of
+    the benchmark's process (never the runtime's), and keeps the largest growth of one CPU's
+    steal within one interval: the longest the VM's host took that CPU away."""
+
+    def __init__(self, interval_s: float = 0.01) -> None:
+        import threading
+
+        self.interval_s = interval_s
+        self.tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
+        self.max_gap_ms = 0.0
+        self.total_ms = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    @staticmethod
+    def _steal() -> list[int]:
+        with open("/proc/stat") as handle:
+            lines = [line.split() for line in handle if line.startswith("cpu")]
+        return [int(fields[8]) for fields in lines if fields[0] != "cpu"]
+
+    def _run(self) -> None:
+        previous = self._steal()
+        first = previous
+        while not self._stop.wait(self.interval_s):
+            now = self._steal()
+            gaps = [(b - a) * self.tick_s * 1e3 for a, b in zip(previous, now, strict=False)]
+            self.max_gap_ms = max([self.max_gap_ms, *gaps])
+            previous = now
+        self.total_ms = (
+            sum((b - a) for a, b in zip(first, previous, strict=False)) * self.tick_s * 1e3
+        )
+
+    def __enter__(self) -> StealSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def cli_run(port: int, kind: str, duration_s: float, realtime: bool) -> dict[str, Any]:
+    """One ``headmotion run`` against device-sim on ``port``, in its own process: its JSON."""
+    command = [sys.executable, "-m", "headmotion", "run", "--device", f"udp://{HOST}:{port}"]
+    command += ["--json", "--no-telemetry", "--no-commands"]
+    if kind == "hold-force":
+        command += ["--hold-force", "--duration", f"{duration_s:g}"]
+    else:
+        command += ["--procedure"]
+    if kind == "lockstep":
+        command += ["--lockstep"]
+    if realtime:
+        command += ["--realtime"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=STARTUP_TIMEOUT_S * 4)
+    if done.returncode not in (0, 1) or not done.stdout.strip().startswith("{"):
+        return {"success": False, "reason": done.stderr.strip().splitlines()[-1:] or ["?"]}
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def trials(args: argparse.Namespace) -> dict[str, Any]:
+    """The acceptance loop: ``args.trials`` runs, steal recorded, excused failures repeated."""
+    config = load_config()
+    rows: list[dict[str, Any]] = []
+    counted = 0
+    began = time.monotonic()
+    expected_commands = None
+    if args.kind == "lockstep":
+        from headmotion.plant.head import parse_head_motion
+        from headmotion.sim.procedure import simulate_procedure
+
+        motion = parse_head_motion(config.procedure.head_motion)
+        batch = simulate_procedure(config, MODE, motion, [], record=True)
+        expected_commands = (batch.success, batch.final_state)
+    repeats = 0
+    while counted < args.trials and repeats <= args.trials:
+        port = free_udp_port()
+        load = os.getloadavg()[0]
+        serve_s = args.duration if args.kind == "hold-force" else config.procedure.timeout_s
+        with StealSampler() as steal:
+            try:
+                with device_sim(
+                    port, args.spin, serve_s + DEVICE_SIM_SPARE_S, lockstep=args.kind == "lockstep"
+                ):
+                    result = cli_run(port, args.kind, args.duration, args.realtime)
+            except BenchmarkError as exc:
+                result = {"success": False, "reason": str(exc)}
+        ok = bool(result.get("success"))  # hold-force: held to the end, as requested
+        if expected_commands is not None:
+            ok = ok and (result.get("success"), result.get("final_state")) == expected_commands
+        excused = not ok and steal.max_gap_ms > 20.0
+        row = {
+            "run": len(rows) + 1,
+            "ok": ok,
+            "excused_by_steal": excused,
+            "final_state": result.get("final_state"),
+            "reason": result.get("reason"),
+            "missed": result.get("missed"),
+            "overruns": result.get("overruns"),
+            "jitter_us": result.get("jitter_us"),
+            "packets": result.get("packets"),
+            "max_steal_gap_ms": steal.max_gap_ms,
+            "steal_ms": steal.total_ms,
+            "load_1min": load,
+        }
+        rows.append(row)
+        if excused:
+            repeats += 1  # reported with its gap, and run again
+        else:
+            counted += 1
+    passed = sum(1 for row in rows if row["ok"])
+    return {
+        "kind": args.kind,
+        "trials": args.trials,
+        "runs": rows,
+        "passed": passed,
+        "counted": counted,
+        "excused": sum(1 for row in rows if row["excused_by_steal"]),
+        "realtime": args.realtime,
+        "seconds": time.monotonic() - began,
+    }
+
+
+def print_trials(results: dict[str, Any]) -> None:
+    """The trial table."""
+    print(
+        f"headmotion run, {results['kind']}, {results['trials']} runs"
+        + (" with --realtime" if results["realtime"] else "")
+    )
+    print(
+        f"  {'run':>3} {'ok':>3} {'final':<10} {'missed':>6} {'overruns':>8} {'p99 µs':>8} "
+        f"{'lost':>5} {'steal gap ms':>12} {'load':>5}  reason"
+    )
+    for row in results["runs"]:
+        jitter = row["jitter_us"] or {}
+        p99 = jitter.get("p99")
+        packets = row["packets"] or {}
+        print(
+            f"  {row['run']:>3} {'yes' if row['ok'] else 'NO':>3} {row['final_state']!s:<10} "
+            f"{row['missed']!s:>6} {row['overruns']!s:>8} "
+            f"{(f'{p99:.0f}' if isinstance(p99, float) else '-'):>8} "
+            f"{packets.get('lost', '-')!s:>5} {row['max_steal_gap_ms']:12.1f} "
+            f"{row['load_1min']:5.2f}  {row['reason']}"
+            + ("  (excused: steal gap > 20 ms; repeated)" if row["excused_by_steal"] else "")
+        )
+    print(
+        f"  passed {results['passed']} of {results['counted']} counted runs "
+        f"({results['excused']} excused and repeated); {results['seconds']:.0f} s"
+    )
 
 
 def positive(text: str) -> float:
@@ -448,20 +738,34 @@ def main(argv: list[str] | None = None) -> int:
         "does not answer the first commands (default 5; failed starts are reported)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
+    parser.add_argument(
+        "--flood", type=float, default=0.0, help="stranger datagrams a second during the run"
+    )
+    parser.add_argument("--flood-s", type=positive, default=5.0, help="how long the flood lasts")
+    parser.add_argument(
+        "--trials", type=int, default=0, help="run the acceptance loop of this many runs instead"
+    )
+    parser.add_argument(
+        "--kind",
+        choices=("hold-force", "procedure", "lockstep"),
+        default="hold-force",
+        help="what each trial runs (default hold-force)",
+    )
     args = parser.parse_args(argv)
     if args.attempts < 1:
         parser.error("--attempts: at least 1")
     # a SIGTERM unwinds like Ctrl-C, so device-sim is stopped on the way out
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
+    run, report = (trials, print_trials) if args.trials > 0 else (measure, print_report)
     try:
         if args.json:
             # keep stdout for the JSON object alone, whatever the libraries print
             with contextlib.redirect_stdout(sys.stderr):
-                results = measure(args)
+                results = run(args)
             print(json.dumps(results))
         else:
-            results = measure(args)
-            print_report(results)
+            results = run(args)
+            report(results)
     except BenchmarkError as exc:
         print(f"runtime benchmark: {exc}", file=sys.stderr)
         return 1

@@ -111,7 +111,7 @@ class ChaosProxy:
         self.port = self.runtime_side.getsockname()[1]
         self.runtime: tuple[str, int] | None = None
         self.tag_size = tag_size
-        self.made = {"bad_checksum": 0, "malformed": 0, "duplicate": 0, "delayed": 0, "bad_key": 0}
+        self.made = {"bad_checksum": 0, "malformed": 0, "replayed": 0, "delayed": 0, "bad_key": 0}
         self.previous: bytes | None = None
         self.stop = threading.Event()
         self.threads = [
@@ -152,9 +152,9 @@ class ChaosProxy:
                 self._to_runtime(data)
             elif seq % 97 == 5:
                 spoiled = bytearray(data)
-                spoiled[20] ^= 0x40
+                spoiled[30] ^= 0x40  # a payload byte (the tag, when keyed, catches it first)
                 self._to_runtime(bytes(spoiled))
-                self.made["bad_checksum"] += 1
+                self.made["bad_key" if self.tag_size else "bad_checksum"] += 1
                 self._to_runtime(data)
             elif seq % 89 == 7:
                 self._to_runtime(data[:11])
@@ -163,11 +163,11 @@ class ChaosProxy:
             elif seq % 83 == 11:
                 self._to_runtime(data)
                 self._to_runtime(data)
-                self.made["duplicate"] += 1
+                self.made["replayed"] += 1
             elif seq % 79 == 13 and previous is not None:
                 self._to_runtime(previous)  # a replay of the sample before: already used
                 self._to_runtime(data)
-                self.made["duplicate"] += 1
+                self.made["replayed"] += 1
             elif seq % 73 == 17:
                 threading.Timer(self.DELAY_S, self._to_runtime, (data,)).start()
                 self.made["delayed"] += 1
@@ -209,53 +209,84 @@ def test_bad_packets_are_dropped_and_counted(device_sim, tmp_path: Path, keyed: 
         device = sim.stop()
     counts = result.packets
     made = proxy.made
-    assert made["bad_checksum"] > 0 and made["duplicate"] > 0 and made["delayed"] > 2
-    assert counts["bad_checksum"] == made["bad_checksum"]
+    assert made["bad_key" if keyed else "bad_checksum"] > 0
+    assert made["replayed"] > 0 and made["delayed"] > 2
+    assert counts["bad_checksum"] == made["bad_checksum"] and (made["bad_checksum"] > 0) != keyed
     assert counts["malformed"] == made["malformed"]
     assert counts["bad_key"] == made["bad_key"] and (made["bad_key"] > 0) == keyed
-    assert counts["duplicate"] == made["duplicate"]
+    assert counts["replayed"] == made["replayed"]  # a repeat is a replay: its seq is not new
+    assert counts["duplicate"] == 0
     assert counts["lost"] == counts["late"] == 0  # in lock-step a delayed answer is awaited
     assert counts["used"] == result.samples - 1
     np.testing.assert_array_equal(result.commands, clean.commands)
     assert device["packets"]["rejected"] == 0 and device["sessions"] == 2
 
 
+class ScriptedDevice:
+    """A device side written with the codec, for tests whose device is a script: it pairs,
+    and then sends the samples the test makes (each with the next seq, 1 ms later)."""
+
+    def __init__(self) -> None:
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.bind(("127.0.0.1", 0))
+        self.socket.settimeout(WAIT_S)
+        self.port = self.socket.getsockname()[1]
+        self.link = wire.Link(None)
+        self.peer: Any = None
+
+    def pair(self) -> None:
+        data, self.peer = self.socket.recvfrom(256)  # the HELLO
+        self.link.rx[: len(data)] = np.frombuffer(data, np.uint8)
+        assert self.link.check(len(data)) == wire.OK
+        nonce = wire.new_nonce()
+        self.link.begin(data[32:48], nonce.tobytes())
+        n = wire.encode_hello(self.link.tx, 0, 0, self.link.session, 1_000_000, nonce, 0)
+        self.socket.sendto(self.link.tx[:n].tobytes(), self.peer)
+
+    def command_seq(self) -> int:
+        data, self.peer = self.socket.recvfrom(256)
+        return int.from_bytes(data[4:8], "little")
+
+    def sample(self, answers: int) -> bytes:
+        head = self.link.stamp(0)
+        head[1] = (head[0] + 1) * 1_000_000
+        n = wire.encode_sample(self.link.tx, self.link.tx_words, head, 0.1, 0.04, 0.0, answers, 3)
+        return self.link.tx[:n].tobytes()
+
+    def send(self, packet: bytes) -> None:
+        self.socket.sendto(packet, self.peer)
+
+
 def test_late_and_repeated_answers_are_told_apart() -> None:
     """A scripted device answers command 5 only after command 6 (a reordering), answers 8
-    twice, and answers 9 before its time runs out: the runtime counts 5 late (not lost, not
-    used), the second 8 a duplicate, and uses every other answer. What the device sends is
-    decided by the commands it got, never by a clock, so the counts hold on any host."""
-    device = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    device.bind(("127.0.0.1", 0))
-    device.settimeout(WAIT_S)
-    link = UdpDevice(("127.0.0.1", device.getsockname()[1]), 0.001, answer_timeout_s=WAIT_S)
-    buf, words = wire.packet_buffer()
-
-    def sample(seq: int) -> bytes:
-        n = wire.encode_sample(buf, words, seq, seq * 1_000_000, 0.1, 0.04, 0.0, 3)
-        return buf[:n].tobytes()
+    twice (the second a new sample), sends that second answer again byte for byte, and
+    answers 9 before its time runs out: the runtime counts 5 late (not lost, not used), the
+    second answer to 8 a duplicate, its copy a replay, and uses every other answer. What the
+    device sends is decided by the commands it got, never by a clock, so the counts hold on
+    any host."""
+    device = ScriptedDevice()
+    link = UdpDevice(("127.0.0.1", device.port), 0.001, answer_timeout_s=WAIT_S)
 
     def serve() -> None:
-        data, peer = device.recvfrom(256)  # the HELLO
-        n = wire.encode_hello(buf, 0, 0, 1_000_000)
-        device.sendto(buf[:n].tobytes(), peer)
+        device.pair()
         for _ in range(10):
-            data, peer = device.recvfrom(256)
-            seq = int.from_bytes(data[4:8], "little")
+            seq = device.command_seq()
             if seq == 5:
                 continue  # held back
-            device.sendto(sample(seq), peer)
+            device.send(device.sample(seq))
             if seq == 6:
-                device.sendto(sample(5), peer)  # after its successor
+                device.send(device.sample(5))  # after its successor
             if seq == 8:
-                device.sendto(sample(8), peer)  # again
+                again = device.sample(8)
+                device.send(again)  # a second answer
+                device.send(again)  # and a copy of it
 
     server = threading.Thread(target=serve, daemon=True)
     server.start()
     link.open()
     got = []
     try:
-        for seq in range(1, 11):
+        for seq in range(10):  # the wire's seq: the link's own counter, from 0
             link.write(seq, 0.0, 0.0, False)
             # wait as long as it takes for an answer that was sent; for 5, which is not sent
             # until command 6, the wait runs out whatever its length
@@ -264,10 +295,10 @@ def test_late_and_repeated_answers_are_told_apart() -> None:
     finally:
         server.join(timeout=WAIT_S)
         link.close()
-        device.close()
-    assert got == [True] * 4 + [False] + [True] * 5
+        device.socket.close()
+    assert got == [True] * 5 + [False] + [True] * 4
     assert link.counts.used == 9 and link.counts.late == 1 and link.counts.lost == 0
-    assert link.counts.duplicate == 1
+    assert link.counts.duplicate == 1 and link.counts.replayed == 1
 
 
 def test_device_ignores_other_peers_and_bad_commands(device_sim, tmp_path: Path) -> None:
@@ -281,29 +312,34 @@ def test_device_ignores_other_peers_and_bad_commands(device_sim, tmp_path: Path)
         intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         intruder.bind(("127.0.0.1", 0))
         intruder.settimeout(0.2)
+        head = np.array([1, 0, link.link.session], dtype=np.int64)  # even the right session
         for kind, a in ((wire.HELLO, 1e6), (wire.COMMAND, 5.0), (wire.COMMAND, -5.0)):
             if kind == wire.HELLO:
-                n = wire.encode_hello(buf, 1, 0, int(a))
+                n = wire.encode_hello(buf, 1, 0, 0, int(a), wire.new_nonce(), 0)
             else:
-                n = wire.encode_command(buf, words, 1, 0, a, 0.0, wire.ENABLE)
+                n = wire.encode_command(buf, words, head, a, 0.0, wire.ENABLE)
             intruder.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
         with pytest.raises(TimeoutError):
             intruder.recv(256)  # never answered
-        # from the paired address: a voltage beyond the stage's limit, and a NaN, are refused
-        for stage_v in (1e9, math.nan):
-            n = wire.encode_command(buf, words, 1, 0, stage_v, 0.0, wire.ENABLE)
-            link._socket.send(buf[:n].tobytes())  # type: ignore[union-attr]
+        # from the paired address: a voltage beyond the stage's limit, a cutter target beyond
+        # its travel (both fresh, well formed: invalid), and a NaN (malformed), are refused
+        for stage_v, cutter in ((1e9, 0.0), (0.0, 1e9), (math.nan, 0.0)):
+            n = wire.encode_command(
+                link.link.tx, link.link.tx_words, link.link.stamp(0), stage_v, cutter, 1
+            )
+            link._send(int(n))
         # then a valid command with the drive off: the device takes its datagrams in order,
         # so once this one is answered every one before it has been judged
-        link.write(2, 0.0, config.cutter.in_tube_mm, False)
+        link.write(3, 0.0, config.cutter.in_tube_mm, False)
         assert link.read(time.monotonic_ns() + round(WAIT_S * 1e9))
-        assert link.sample[wire.FIELD.seq] == 2
+        assert link.sample[wire.FIELD.answers] == 3
         assert link.counts.duplicate == 0 and link.counts.used == 1  # nothing answered before
         link.close()
         intruder.close()
         device = sim.stop()
-    assert device["packets"]["unknown_peer"] == 3
-    assert device["invalid_commands"] == 2
+    assert device["packets"]["unknown_peer"] == 3  # the second socket's, read or dropped
+    assert device["invalid_commands"] == device["packets"]["invalid"] == 2
+    assert device["packets"]["malformed"] == 1
     assert device["periods"] == 1  # only the valid command moved the rig
 
 
@@ -338,7 +374,7 @@ def device_sim_for_fuzz(tmp_path_factory) -> Any:
     yield sim, sender
     try:
         buf, _ = wire.packet_buffer()
-        n = wire.encode_hello(buf, 0, 0, 1_000_000)
+        n = wire.encode_hello(buf, 0, 0, 0, 1_000_000, wire.new_nonce(), 0)
         sender.setblocking(True)
         sender.settimeout(WAIT_S)  # it has every fuzzed datagram to get through first
         sender.sendto(buf[:n].tobytes(), ("127.0.0.1", sim.port))
@@ -360,28 +396,21 @@ def device_sim_for_fuzz(tmp_path_factory) -> Any:
 def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
     """A device side that stalls for 150 periods and then answers every command it got: the
     answers are late (they came), not lost, and none is counted twice."""
-    device = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    device.bind(("127.0.0.1", 0))
-    device.settimeout(WAIT_S)
-    link = UdpDevice(("127.0.0.1", device.getsockname()[1]), 0.001, answer_timeout_s=WAIT_S)
-    buf, words = wire.packet_buffer()
+    device = ScriptedDevice()
+    link = UdpDevice(("127.0.0.1", device.port), 0.001, answer_timeout_s=WAIT_S)
     held: list[tuple[int, Any]] = []
 
     def serve() -> None:
-        data, peer = device.recvfrom(256)  # the HELLO
-        n = wire.encode_hello(buf, 0, 0, 1_000_000)
-        device.sendto(buf[:n].tobytes(), peer)
+        device.pair()
         for _ in range(200):
-            data, peer = device.recvfrom(256)
-            seq = int.from_bytes(data[4:8], "little")
-            n = wire.encode_sample(buf, words, seq, seq * 1_000_000, 0.1, 0.04, 0.0, 3)
-            held.append((seq, buf[:n].tobytes()))
+            seq = device.command_seq()
+            held.append((seq, device.sample(seq)))
             if len(held) > 150:  # the stall is over: everything it held, in order
                 for _, packet in held:
-                    device.sendto(packet, peer)
+                    device.send(packet)
                 held.clear()
         for _, packet in held:  # and the rest, at once
-            device.sendto(packet, peer)
+            device.send(packet)
 
     server = threading.Thread(target=serve, daemon=True)
     server.start()
@@ -396,8 +425,8 @@ def test_answers_held_back_by_a_long_stall_count_late_not_lost() -> None:
     finally:
         server.join(timeout=WAIT_S)
         link.close()
-        device.close()
-    assert link.counts.duplicate == 0
+        device.socket.close()
+    assert link.counts.duplicate == link.counts.replayed == 0
     assert link.counts.lost == 0
     assert link.counts.late >= 150  # the stall's, and those of the last burst
     assert link.counts.late + link.counts.used == 200

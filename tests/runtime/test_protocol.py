@@ -170,9 +170,9 @@ def test_seq_must_rise_within_the_window() -> None:
     for seq in (0, 1, 1, 0, 3, 2, 3 + wire.SEQ_WINDOW + 1, 3 + wire.SEQ_WINDOW, 4000):
         status, _ = checked(good_sample(seq), link)
         accepted.append(wire.STATUS_NAMES[status])
-    assert accepted == ["ok", "ok", "replayed", "replayed", "ok", "replayed", "replayed", "ok"] + [
-        "replayed"  # 4000 is below 4099, the last accepted
-    ]
+    # 4000 is below 4099, the last accepted
+    expected = ["ok", "ok", "replayed", "replayed", "ok", "replayed", "replayed", "ok", "replayed"]
+    assert accepted == expected
 
 
 def test_the_tag_is_checked_before_the_crc_and_covers_it() -> None:
@@ -204,7 +204,7 @@ def test_the_tag_is_checked_before_the_crc_and_covers_it() -> None:
 def test_checks_never_raise_on_random_bytes(packet: bytes, keyed: bool) -> None:
     link = wire.Link(KEY if keyed else None)
     link.session_key, link.session = wire.derive_session(link.key, NONCE, NONCE)
-    status, fields = checked(packet, link)
+    status, _ = checked(packet, link)
     assert 0 <= status < len(wire.STATUS_NAMES)
     assert status != wire.OK or keyed is False  # a random tag never passes
 

@@ -510,11 +510,13 @@ class DeviceSim:
             self.tripped = True
             self.trip_position = position
             self.trip_k = self.k
+            self.trip_ns = now_ns
             self.report(
                 {
                     "event": "watchdog",
                     "t_s": self._now() * 1e-9,
                     "since_command_ms": (now_ns - self.last_valid_ns) * 1e-6,
+                    "last_command_seq": self.last_seq,  # the last fresh command accepted
                     "position_mm": position,
                 }
             )
@@ -537,7 +539,7 @@ class DeviceSim:
                     "event": "retracted",
                     "reason": self.retract_reason,
                     "t_s": self._now() * 1e-9,
-                    "since_command_ms": (now_ns - self.last_valid_ns) * 1e-6,
+                    "since_trip_ms": (now_ns - self.trip_ns) * 1e-6,
                     "periods_since_trip": self.k - self.trip_k,  # on the rig's own clock
                     "position_mm": position,
                 }

@@ -246,6 +246,7 @@ class RunLog:
         self.disk_full = False
         self._events: queue.Queue[tuple[Any, ...]] = queue.Queue(maxsize=4096)
         self._flush_s = flush_s
+        self._flush_rows = max(1, round(flush_s / config.simulation.control_period_s))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="headmotion-log", daemon=True)
         self._thread.start()
@@ -288,9 +289,12 @@ class RunLog:
         next_flush = time.monotonic() + self._flush_s
         while not self._stop.is_set():
             # on a fixed schedule, whatever the event rate: rows are encoded in between
-            self._stop.wait(max(min(next_flush - time.monotonic(), 0.025), 0.0))
+            self._stop.wait(max(min(next_flush - time.monotonic(), 0.01), 0.0))
             self._drain_rows()
-            if time.monotonic() >= next_flush:
+            # every flush_s of wall time, and every flush_s of the samples' own time (a
+            # lock-step run goes faster than the wall clock): the loss is bounded in both
+            ahead = self.written - self.flushed >= self._flush_rows
+            if time.monotonic() >= next_flush or ahead:
                 self._flush()
                 next_flush = max(next_flush + self._flush_s, time.monotonic())
         self._drain_rows()

@@ -55,8 +55,9 @@ FIELD = wire.FIELD
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 SYNC_SAMPLES = 50
-"""Exchanges with the drive off before the controller starts (50 ms at 1 kHz, more while the
-device does not answer half of them on time; at most ``runtime.answer_timeout_s``)."""
+"""Exchanges with the drive off before the controller starts, half of the last of them on time
+(50 ms at 1 kHz, more while the host or the device is late; at most
+``runtime.answer_timeout_s``)."""
 
 
 @dataclass
@@ -351,15 +352,18 @@ def run_loop(
         if log is not None:
             log.event(t_s, kind, state, alarm)
 
-    # synchronise: SYNC_SAMPLES exchanges on the schedule with the drive off, so the first
-    # sample the controller sees comes on time, from a device already in step (in lock-step
-    # the first sample is the controller's: there is no schedule to be in step with)
-    # the device is in step once half of the last SYNC_SAMPLES exchanges were answered on
-    # time; a host that stalls at the start gets runtime.answer_timeout_s to get there
+    # warm up before the supervisor's timing checks are armed: exchanges on the schedule with
+    # the drive off, each sample run through a scratch copy of the controller (its code and
+    # data paged in and in the caches), until half of the last SYNC_SAMPLES were answered in
+    # time; so the first sample the controller sees comes from a device already in step. A
+    # host that stalls at the start gets runtime.answer_timeout_s to get there. (In lock-step
+    # the first sample is the controller's: there is no schedule to be in step with.) Half,
+    # not all: on a loaded host a run that could still hold the force is not refused at once.
+    scratch = ControllerArrays.build(config, mode, float(sample[FIELD.a]), hold_force=hold_force)
     start = time.monotonic_ns()
     give_up = start + answer_ns
     seq = window = best = 0
-    on_time = np.zeros(SYNC_SAMPLES, dtype=np.bool_)
+    in_time = np.zeros(SYNC_SAMPLES, dtype=np.bool_)
     while not lockstep:
         seq += 1
         deadline = start + seq * period_ns
@@ -370,10 +374,12 @@ def run_loop(
             start -= remaining
             deadline -= remaining
         device.write(seq, 0.0, config.cutter.in_tube_mm, False)
-        answered = device.read(deadline + round(0.9 * period_ns))
+        on_time = answered = device.read(deadline + round(0.9 * period_ns))
+        if answered:
+            scratch.sample(float(sample[FIELD.a]), float(sample[FIELD.b]), True, True, ts)
         slot = seq % SYNC_SAMPLES
-        window += int(answered) - int(on_time[slot])
-        on_time[slot] = answered
+        window += int(on_time) - int(in_time[slot])
+        in_time[slot] = on_time
         best = max(best, window)
         if seq >= SYNC_SAMPLES and window >= SYNC_SAMPLES // 2:
             break
@@ -385,8 +391,10 @@ def run_loop(
                 f"the device answered at most {best} of {SYNC_SAMPLES} consecutive commands "
                 f"on time in {config.runtime.answer_timeout_s:g} s"
             )
-    device.count_strangers()  # outside the periods: the strangers of the sync are left behind
-    device.counts = type(device.counts)()  # the counts start with the controller
+    # the counts start with the controller; the strangers are counted over the whole session
+    strangers = device.counts.unknown_peer
+    device.counts = type(device.counts)()
+    device.counts.unknown_peer = strangers
     first_ns = int(sample[FIELD.time_ns])
     previous = (-1, -1)
     previous_alarms = 0
