@@ -401,6 +401,7 @@ def run_loop(
     disk_alarm = False
     last_time_ns = float(sample[FIELD.time_ns]) - period_ns
     last_fresh = start + seq * period_ns
+    fresh_seq = seq
     samples = missed = overruns = n = 0
     end_ns: int | None = None
     stop_at = start + round(longest * 1e9)
@@ -427,6 +428,7 @@ def run_loop(
                 )
                 last_time_ns = device_ns
                 last_fresh = wake
+                fresh_seq = seq
                 samples += 1
             else:
                 # nothing by the deadline: the controller sees the sample as missing (its
@@ -463,7 +465,7 @@ def run_loop(
             if log is not None or on_sample is not None:
                 # a missed row has its own seq and time: the period's, on the device's clock
                 row[ROW.seq] = seq
-                skipped = round((wake - last_fresh) / period_ns) * period_ns
+                skipped = (seq - fresh_seq) * period_ns  # periods since the last sample
                 row[ROW.t_s] = t_s if fresh else (last_time_ns + skipped) / 1e9
                 fill_row(row, sample, command, arrays, lateness, compute, fresh)
                 if log is not None:
