@@ -117,7 +117,7 @@ def parse_events(text: str) -> list[dict[str, Any]]:
 
 @contextlib.contextmanager
 def device_sim(
-    port: int, spin: bool, serve_s: float, lockstep: bool = False
+    port: int, spin: bool, serve_s: float, lockstep: bool = False, realtime: bool = False
 ) -> Iterator[dict[str, Any]]:
     """``python -m headmotion device-sim`` on ``port``, listening; stopped on the way out.
 
@@ -138,6 +138,8 @@ def device_sim(
         command.append("--spin")
     if lockstep:
         command.append("--lockstep")
+    if realtime:
+        command.append("--realtime")  # the rig's side asks for SCHED_FIFO too
     info: dict[str, Any] = {"command": command, "events": []}
     with tempfile.TemporaryFile() as errors:
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=errors)
@@ -344,7 +346,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             # enabled the drive does not take another
             port = args.port or free_udp_port()
             try:
-                with device_sim(port, args.spin, serve_s) as sim:
+                with device_sim(port, args.spin, serve_s, realtime=args.realtime) as sim:
                     if args.flood and not with_log:
                         with flood(port, args.flood, args.flood_s, 1.0) as flooded:
                             measured[with_log] = measure_runtime(
@@ -630,7 +632,11 @@ def trials(args: argparse.Namespace) -> dict[str, Any]:
         with StealSampler() as steal:
             try:
                 with device_sim(
-                    port, args.spin, serve_s + DEVICE_SIM_SPARE_S, lockstep=args.kind == "lockstep"
+                    port,
+                    args.spin,
+                    serve_s + DEVICE_SIM_SPARE_S,
+                    lockstep=args.kind == "lockstep",
+                    realtime=args.realtime,
                 ):
                     result = cli_run(port, args.kind, args.duration, args.realtime)
             except BenchmarkError as exc:
