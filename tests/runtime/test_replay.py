@@ -184,7 +184,7 @@ def test_a_killed_runtimes_replayed_commands_do_not_feed_the_watchdog(
     """``kill -9`` of a lock-step run; then 400 of its captured commands are replayed from its
     own address: all are counted ``replayed``, none moves the rig, and the watchdog trips on
     the last genuine command (judged in the rig's periods, not in wall time)."""
-    silence_s = 0.5
+    silence_s = 2.0
     config_file = write_config(
         tmp_path / "runtime.toml",
         f"[runtime]\nsilence_timeout_s = {silence_s}\nanswer_timeout_s = 30.0\n",
@@ -217,8 +217,10 @@ def test_a_killed_runtimes_replayed_commands_do_not_feed_the_watchdog(
                 time.sleep(0.01)
             run.send_signal(signal.SIGKILL)
             run.wait(timeout=WAIT_S)
-            for packet in proxy.commands[-400:]:
+            for i, packet in enumerate(proxy.commands[-400:]):
                 proxy.device_side.send(packet)
+                if i % 50 == 49:  # in bursts the device's socket buffer holds: none dropped
+                    time.sleep(0.01)
             tripped = sim.wait_for("watchdog", WAIT_S)
             # by the trip the device has been silent for silence_s: the proxy has forwarded
             # all the runtime sent before it was killed

@@ -266,13 +266,13 @@ def packet_buffer() -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
 
 @njit(cache=True, inline="always")
 def _header(buf: NDArray[np.uint8], kind: int, seq: int, time_ns: int, session: int) -> int:
-    buf[0] = MAGIC_0
-    buf[1] = MAGIC_1
-    buf[2] = VERSION
-    buf[3] = kind
-    _put_u32(buf, 4, seq & 0xFFFFFFFF)
-    _put_u64(buf, 8, time_ns)
-    _put_u64(buf, 16, session)
+    buf[HEADER.magic] = MAGIC_0
+    buf[HEADER.magic + 1] = MAGIC_1
+    buf[HEADER.version] = VERSION
+    buf[HEADER.kind] = kind
+    _put_u32(buf, HEADER.seq, seq & 0xFFFFFFFF)
+    _put_u64(buf, HEADER.time_ns, time_ns)
+    _put_u64(buf, HEADER.session, session)
     return HEADER_SIZE
 
 
@@ -425,11 +425,11 @@ def frame(buf: NDArray[np.uint8], n: int, keyed: bool, session: int) -> int:
     """
     if n < HEADER_SIZE + CRC_SIZE:
         return TRUNCATED
-    if buf[0] != MAGIC_0 or buf[1] != MAGIC_1:
+    if buf[HEADER.magic] != MAGIC_0 or buf[HEADER.magic + 1] != MAGIC_1:
         return BAD_MAGIC
-    if buf[2] != VERSION:
+    if buf[HEADER.version] != VERSION:
         return BAD_VERSION
-    kind = int(buf[3])
+    kind = int(buf[HEADER.kind])
     if kind == HELLO:
         size = HEADER_SIZE + HELLO_SIZE + CRC_SIZE
     elif kind == SAMPLE:
@@ -440,7 +440,7 @@ def frame(buf: NDArray[np.uint8], n: int, keyed: bool, session: int) -> int:
         return BAD_TYPE
     if n != size + (TAG_SIZE if keyed else 0):
         return TRUNCATED
-    if kind != HELLO and (session == 0 or _get_u64(buf, 16) != np.uint64(session)):
+    if kind != HELLO and (session == 0 or _get_u64(buf, HEADER.session) != np.uint64(session)):
         return REPLAYED
     return OK
 
@@ -514,8 +514,8 @@ def decode(
         out[FIELD.c] = 0.0
         out[FIELD.answers] = 0.0
     out[FIELD.kind] = kind
-    out[FIELD.seq] = _get_u32(buf, 4)
-    out[FIELD.time_ns] = float(_get_u64(buf, 8))
+    out[FIELD.seq] = _get_u32(buf, HEADER.seq)
+    out[FIELD.time_ns] = float(_get_u64(buf, HEADER.time_ns))
     out[FIELD.flags] = flags
     return OK
 
