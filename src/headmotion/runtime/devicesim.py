@@ -693,6 +693,30 @@ class DeviceSim:
             self.strangers.close()
 
 
+def _deliver(
+    device: Device,
+    seq: int,
+    time_ns: int,
+    position_mm: float,
+    force_n: float,
+    force_valid: bool,
+    cutter_mm: float,
+) -> None:
+    """Put one sample of an in-process device into its ``sample``, numbered ``seq``, and
+    count it received and used (no link: nothing is lost, late or rejected)."""
+    sample = device.sample
+    sample[FIELD.kind] = wire.SAMPLE
+    sample[FIELD.seq] = seq
+    sample[FIELD.time_ns] = time_ns
+    sample[FIELD.a] = position_mm
+    sample[FIELD.b] = force_n
+    sample[FIELD.c] = cutter_mm
+    flags = wire.POSITION_VALID | wire.DRIVE_ENABLED
+    sample[FIELD.flags] = flags | (wire.FORCE_VALID if force_valid else 0)
+    device.counts.received += 1
+    device.counts.used += 1
+
+
 class SimDevice(Device):
     """The simulated plant in process: each ``read`` advances one period with the last command.
 
@@ -746,22 +770,20 @@ class SimDevice(Device):
             self.cutter_target,
         )
         s = rig.state
-        self.sample[FIELD.kind] = wire.SAMPLE
-        self.sample[FIELD.seq] = self.k
-        self.sample[FIELD.time_ns] = round(self.k * self.control_period_s * 1e9)
-        self.sample[FIELD.a] = s[plant.STATE.encoder_reading]
-        self.sample[FIELD.b] = s[plant.STATE.force_reading]
-        self.sample[FIELD.c] = s[plant.CUTTER]
-        flags = wire.POSITION_VALID | wire.DRIVE_ENABLED
-        valid = s[plant.STATE.force_valid] != 0.0
-        self.sample[FIELD.flags] = flags | (wire.FORCE_VALID if valid else 0)
+        _deliver(
+            self,
+            self.k,
+            round(self.k * self.control_period_s * 1e9),
+            s[plant.STATE.encoder_reading],
+            s[plant.STATE.force_reading],
+            s[plant.STATE.force_valid] != 0.0,
+            s[plant.CUTTER],
+        )
         self.truth = {
             "head_mm": float(s[plant.STATE.head_position]),
             "force_n": float(s[plant.STATE.true_force]),
         }
         self.k += 1
-        self.counts.received += 1
-        self.counts.used += 1
         return True
 
     def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
@@ -837,17 +859,8 @@ class ReplayDevice(Device):
         t, position, force, valid, cutter = self.rows[max(row, 0)]
         if row < 0:
             t += row * self.control_period_s  # the lead ends one period before it
-        self.sample[FIELD.kind] = wire.SAMPLE
-        self.sample[FIELD.seq] = self.k
-        self.sample[FIELD.time_ns] = round(t * 1e9)
-        self.sample[FIELD.a] = position
-        self.sample[FIELD.b] = force
-        self.sample[FIELD.c] = cutter
-        flags = wire.POSITION_VALID | wire.DRIVE_ENABLED
-        self.sample[FIELD.flags] = flags | (wire.FORCE_VALID if valid else 0)
+        _deliver(self, self.k, round(t * 1e9), position, force, bool(valid), cutter)
         self.k += 1
-        self.counts.received += 1
-        self.counts.used += 1
         return True
 
     def write(self, seq: int, stage_v: float, cutter_target_mm: float, enable: bool) -> None:
