@@ -55,8 +55,9 @@ FIELD = wire.FIELD
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 SYNC_SAMPLES = 50
-"""Exchanges with the drive off before the controller starts (50 ms at 1 kHz, more while the
-device does not answer half of them on time; at most ``runtime.answer_timeout_s``)."""
+"""Exchanges with the drive off before the controller starts, half of the last of them on time
+(50 ms at 1 kHz, more while the host or the device is late; at most
+``runtime.answer_timeout_s``)."""
 
 
 @dataclass
@@ -249,8 +250,10 @@ def warm_up(config: Config, mode: Mode) -> None:
     outcome.event(-1, -1, 0, 0, 0, 0)
     buf, words = wire.packet_buffer()
     fields = np.zeros(wire.N_FIELDS)
-    wire.encode_hello(buf, 0, 0, 0)
-    n = wire.encode_command(buf, words, 0, 0, 0.0, 0.0, 0)
+    link = wire.Link(None)
+    n = wire.encode_hello(buf, 0, 0, 0, 0, link.nonce, 0)
+    n = wire.encode_command(buf, words, link.stamp(0), 0.0, 0.0, 0)
+    wire.frame(buf, n, False, 1)
     wire.decode(buf, words, n, False, fields)
 
 
@@ -349,15 +352,18 @@ def run_loop(
         if log is not None:
             log.event(t_s, kind, state, alarm)
 
-    # synchronise: SYNC_SAMPLES exchanges on the schedule with the drive off, so the first
-    # sample the controller sees comes on time, from a device already in step (in lock-step
-    # the first sample is the controller's: there is no schedule to be in step with)
-    # the device is in step once half of the last SYNC_SAMPLES exchanges were answered on
-    # time; a host that stalls at the start gets runtime.answer_timeout_s to get there
+    # warm up before the supervisor's timing checks are armed: exchanges on the schedule with
+    # the drive off, each sample run through a scratch copy of the controller (its code and
+    # data paged in and in the caches), until half of the last SYNC_SAMPLES were answered in
+    # time; so the first sample the controller sees comes from a device already in step. A
+    # host that stalls at the start gets runtime.answer_timeout_s to get there. (In lock-step
+    # the first sample is the controller's: there is no schedule to be in step with.) Half,
+    # not all: on a loaded host a run that could still hold the force is not refused at once.
+    scratch = ControllerArrays.build(config, mode, float(sample[FIELD.a]), hold_force=hold_force)
     start = time.monotonic_ns()
     give_up = start + answer_ns
     seq = window = best = 0
-    on_time = np.zeros(SYNC_SAMPLES, dtype=np.bool_)
+    in_time = np.zeros(SYNC_SAMPLES, dtype=np.bool_)
     while not lockstep:
         seq += 1
         deadline = start + seq * period_ns
@@ -368,10 +374,12 @@ def run_loop(
             start -= remaining
             deadline -= remaining
         device.write(seq, 0.0, config.cutter.in_tube_mm, False)
-        answered = device.read(deadline + round(0.9 * period_ns))
+        on_time = answered = device.read(deadline + round(0.9 * period_ns))
+        if answered:
+            scratch.sample(float(sample[FIELD.a]), float(sample[FIELD.b]), True, True, ts)
         slot = seq % SYNC_SAMPLES
-        window += int(answered) - int(on_time[slot])
-        on_time[slot] = answered
+        window += int(on_time) - int(in_time[slot])
+        in_time[slot] = on_time
         best = max(best, window)
         if seq >= SYNC_SAMPLES and window >= SYNC_SAMPLES // 2:
             break
@@ -383,13 +391,17 @@ def run_loop(
                 f"the device answered at most {best} of {SYNC_SAMPLES} consecutive commands "
                 f"on time in {config.runtime.answer_timeout_s:g} s"
             )
-    device.counts = type(device.counts)()  # the counts start with the controller
+    # the counts start with the controller; the strangers are counted over the whole session
+    strangers = device.counts.unknown_peer
+    device.counts = type(device.counts)()
+    device.counts.unknown_peer = strangers
     first_ns = int(sample[FIELD.time_ns])
     previous = (-1, -1)
     previous_alarms = 0
     disk_alarm = False
     last_time_ns = float(sample[FIELD.time_ns]) - period_ns
     last_fresh = start + seq * period_ns
+    fresh_seq = seq
     samples = missed = overruns = n = 0
     end_ns: int | None = None
     stop_at = start + round(longest * 1e9)
@@ -416,6 +428,7 @@ def run_loop(
                 )
                 last_time_ns = device_ns
                 last_fresh = wake
+                fresh_seq = seq
                 samples += 1
             else:
                 # nothing by the deadline: the controller sees the sample as missing (its
@@ -450,6 +463,10 @@ def run_loop(
                 note(t_s, "alarm", "", "log-disk-full")
             lateness = wake - (start + seq * period_ns)
             if log is not None or on_sample is not None:
+                # a missed row has its own seq and time: the period's, on the device's clock
+                row[ROW.seq] = seq
+                skipped = (seq - fresh_seq) * period_ns  # periods since the last sample
+                row[ROW.t_s] = t_s if fresh else (last_time_ns + skipped) / 1e9
                 fill_row(row, sample, command, arrays, lateness, compute, fresh)
                 if log is not None:
                     log.record(row)
@@ -527,6 +544,7 @@ def run_loop(
         gc.unfreeze()
         if realtime:
             release_realtime()
+    device.count_strangers()
     verdict = outcome.device_verdict(cs, hold_force)
     return RunResult(
         samples=samples,
@@ -561,7 +579,8 @@ def fill_row(
     Parameters
     ----------
     row
-        The row (:data:`~headmotion.runtime.logs.ROW`), written.
+        The row (:data:`~headmotion.runtime.logs.ROW`), written but for its ``t_s`` and
+        ``seq``, which the loop sets (a missed row has the period's own).
     sample
         The device's sample (:data:`~headmotion.runtime.protocol.FIELD`).
     command
@@ -574,8 +593,6 @@ def fill_row(
         Whether the sample arrived this period.
     """
     ss, ps, cs = arrays.supervisor_s, arrays.procedure_s, arrays.state
-    row[ROW.t_s] = sample[FIELD.time_ns] / 1e9
-    row[ROW.seq] = sample[FIELD.seq]
     row[ROW.position_mm] = sample[FIELD.a] if fresh else math.nan
     row[ROW.force_n] = sample[FIELD.b] if fresh else math.nan
     row[ROW.cutter_mm] = sample[FIELD.c] if fresh else math.nan
