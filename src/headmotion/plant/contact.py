@@ -1,19 +1,35 @@
-"""The membrane contact: F = P_f (x - d), and the tube can push but not pull.
+"""The membrane contact: F = P_f (x - d) while the tube pushes, and a free surface after.
 
-The true membrane ``P_f`` is a linear viscoelastic model driven by the indentation
-``x - d`` (stage position minus membrane position). With one-sided contact:
+The true membrane ``P_f`` is a linear viscoelastic model, realised as ``z' = A z + B w``,
+``F = C z`` (``D = 0``: the config requires relative degree one), driven by the indentation
+``w = x - d`` (stage position minus membrane position) while the tube touches it.
 
-* only a positive indentation loads the membrane; at a gap its internal state relaxes toward
-  zero force, as a free membrane does;
-* the contact force is never negative: when the linear model would pull, the tube has left the
-  membrane, ``F = 0`` and the sample counts as contact lost.
+With one-sided contact (the ``paper`` preset) the tube can push but not pull:
+
+* **in contact** the membrane follows the indentation, of either sign: a viscoelastic membrane
+  pulled back still pushes while its internal state carries force;
+* **release** happens when the force would become negative. The state is projected onto
+  ``C z = 0`` along ``B`` (the direction the indentation drives), and the free membrane then
+  keeps ``F = C z = 0``: ``C z' = C A z + C B w = 0`` fixes the surface deflection
+  ``w_free = -(C A z)/(C B)``, and the state moves by ``A_free = A - B (C A)/(C B)``, whose
+  eigenvalues are the zeros of P_f (-1.478 rad/s for the paper's P_fn) and one at 0 (the
+  direction that would carry force). The surface creeps back toward rest; the force neither
+  jumps nor separates while the model still carries force;
+* **re-contact** happens when the indentation reaches the free surface, ``x - d >= w_free``;
+  the force then rises continuously from 0.
 
 Without one-sided contact (the ``ideal`` preset) ``F = P_f (x - d)`` exactly, of either sign.
 
 The model is integrated at the plant sub-step h with a zero-order hold on each sub-step's load
-(the mean indentation over it). Since the membrane is linear in its load, the N sub-steps of a
-control period are fused into one update, ``z <- Phi^N z + sum_j Phi^(N-1-j) Gamma load_j``,
-with the matrices precomputed: the same result as stepping N times, at a fraction of the cost.
+(the mean indentation over it). In contact, and linear in its load, the N sub-steps of a
+control period are fused into one update, ``z <- Phi^N z + sum_j Phi^(N-1-j) Gamma load_j``:
+the same result as stepping N times, at a fraction of the cost. When the fused update ends
+with a negative force, or the membrane is free, the period is stepped sub-step by sub-step:
+a release inside a sub-step is placed by interpolating the force linearly between its ends,
+and the free motion over the rest of the sub-step interpolates ``exp(A_free h)`` (an error of
+order ``(lambda h)^2``, about 1e-8 of the state for the paper's zero). A release and a return
+within one control period with a positive force at its end is not resolved (the force would
+have to fall by its whole value and recover within 1 ms).
 """
 
 from __future__ import annotations
@@ -22,6 +38,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import scipy.linalg
 from numba import njit
 from numpy.typing import NDArray
 
@@ -37,10 +54,15 @@ class ContactParams(NamedTuple):
     one_sided: int = 1  # 1: the tube can push but not pull
     order: int = 1  # states of the membrane model
     substeps: int = 1  # plant sub-steps per control period
-    output_d: int = 1  # D of the sub-step model, N/mm
+    output_d: int = 1  # D of the sub-step model, N/mm (0 for the one-sided membrane)
     output_c: int = MAX_ORDER  # C
     period_a: int = MAX_ORDER * MAX_ORDER  # Phi^N, row-major
     load_gains: int = MAX_ORDER * MAX_SUBSTEPS  # column j = Phi^(N-1-j) Gamma, row-major by state
+    substep_a: int = MAX_ORDER * MAX_ORDER  # Phi = exp(A h), row-major
+    substep_b: int = MAX_ORDER  # Gamma, the zero-order hold's input column
+    free_a: int = MAX_ORDER * MAX_ORDER  # exp(A_free h), the free membrane, row-major
+    release_b: int = MAX_ORDER  # B / (C B): the direction a release removes the force along
+    surface_gain: int = MAX_ORDER  # -(C A) / (C B): w_free = surface_gain . z, mm
 
 
 class ContactState(NamedTuple):
@@ -48,7 +70,9 @@ class ContactState(NamedTuple):
 
     membrane: int = MAX_ORDER  # the membrane model's states
     scratch: int = MAX_ORDER  # the update's new states, before they are copied back
-    loads: int = MAX_SUBSTEPS  # in: the period's sub-step loads (indentations), mm
+    in_contact: int = 1  # 1 while the tube touches the membrane
+    loads: int = MAX_SUBSTEPS  # in: the period's sub-step loads (mean indentations), mm
+    ends: int = MAX_SUBSTEPS  # in: the indentation at the end of each sub-step, mm
 
 
 PARAMS, N_PARAMS = packed(ContactParams)
@@ -68,7 +92,7 @@ class MembraneModel:
     substeps
         Sub-steps per control period.
     one_sided
-        Whether contact can be lost (F >= 0).
+        Whether contact can be lost (F >= 0), with a free surface once it is.
     """
 
     numerator: tuple[float, ...]
@@ -120,6 +144,42 @@ class MembraneModel:
         """
         return self.continuous.discretize(self.substep_s, "zoh")
 
+    def free_dynamics(self) -> NDArray[np.float64]:
+        """``A_free = A - B (C A)/(C B)``: the membrane once the tube has left it.
+
+        Returns
+        -------
+        numpy.ndarray
+            The matrix; its eigenvalues are P_f's zeros and 0.
+
+        Raises
+        ------
+        ValueError
+            When ``C B = 0`` (P_f not of relative degree one).
+        """
+        system = self.continuous
+        cb = float(system.C @ system.B)
+        if cb == 0.0 or system.D != 0.0:
+            raise ValueError("a free membrane surface needs P_f of relative degree one")
+        return np.asarray(system.A - np.outer(system.B, system.C @ system.A) / cb)
+
+    def free_surface(self, membrane: NDArray[np.float64]) -> float:
+        """The free surface's deflection ``w_free = -(C A z)/(C B)`` for a membrane state, mm.
+
+        Parameters
+        ----------
+        membrane
+            The membrane model's states (the first ``order`` entries of ``membrane``).
+
+        Returns
+        -------
+        float
+            Where the surface stands, relative to the membrane's rest position, mm.
+        """
+        system = self.continuous
+        z = np.asarray(membrane, dtype=float)[: system.order]
+        return float(-(system.C @ system.A @ z) / (system.C @ system.B))
+
     def params(self) -> NDArray[np.float64]:
         """The packed parameter vector read by :func:`contact_force` and :func:`contact_period`.
 
@@ -153,6 +213,18 @@ class MembraneModel:
         for j in range(substeps):
             gains[:n, j] = np.linalg.matrix_power(system.A, substeps - 1 - j) @ system.B
         p[span(ContactParams, "load_gains")] = gains.reshape(-1)
+        substep = np.zeros((MAX_ORDER, MAX_ORDER))
+        substep[:n, :n] = system.A
+        p[span(ContactParams, "substep_a")] = substep.reshape(-1)
+        p[PARAMS.substep_b : PARAMS.substep_b + n] = system.B
+        if self.one_sided:
+            continuous = self.continuous
+            cb = float(continuous.C @ continuous.B)
+            free = np.zeros((MAX_ORDER, MAX_ORDER))
+            free[:n, :n] = scipy.linalg.expm(self.free_dynamics() * self.substep_s)
+            p[span(ContactParams, "free_a")] = free.reshape(-1)
+            p[PARAMS.release_b : PARAMS.release_b + n] = continuous.B / cb
+            p[PARAMS.surface_gain : PARAMS.surface_gain + n] = -(continuous.C @ continuous.A) / cb
         return p
 
     def initial_state(self, indentation: float) -> NDArray[np.float64]:
@@ -161,7 +233,8 @@ class MembraneModel:
         Parameters
         ----------
         indentation
-            ``x - d``, mm.
+            ``x - d``, mm; a one-sided membrane apart from the tube (a negative indentation)
+            rests unloaded and free.
 
         Returns
         -------
@@ -170,29 +243,11 @@ class MembraneModel:
         """
         state = np.zeros(N_STATE)
         system = self.discrete()
-        state[STATE.membrane : STATE.membrane + system.order] = system.steady_state(indentation)
+        touching = indentation >= 0.0 or not self.one_sided
+        if touching:
+            state[STATE.membrane : STATE.membrane + system.order] = system.steady_state(indentation)
+        state[STATE.in_contact] = 1.0 if touching else 0.0
         return state
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def membrane_load(p: NDArray[np.float64], indentation: float, p_at: int = 0) -> float:
-    """The indentation that loads the membrane: only pushing counts with one-sided contact.
-
-    Parameters
-    ----------
-    p
-        A vector holding the membrane's parameters (:class:`ContactParams`).
-    indentation
-        ``x - d``, mm.
-    p_at
-        Where the membrane lies in ``p``.
-
-    Returns
-    -------
-    float
-        The load, mm.
-    """
-    return max(indentation, 0.0) if p[p_at + PARAMS.one_sided] != 0.0 else indentation
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -211,21 +266,91 @@ def contact_force(
         Vectors holding the membrane's parameters (:class:`ContactParams`) and state
         (:class:`ContactState`).
     indentation
-        ``x - d``, mm.
+        ``x - d``, mm (read only through ``D``, which is 0 for the one-sided membrane).
     p_at, s_at
         Where the membrane lies inside larger parameter and state vectors.
 
     Returns
     -------
     float
-        The force, N (0 once the tube has left a one-sided membrane).
+        The force, N (0 while the tube is off a one-sided membrane).
     """
-    force = p[p_at + PARAMS.output_d] * membrane_load(p, indentation, p_at)
+    force = p[p_at + PARAMS.output_d] * indentation
     for i in range(int(p[p_at + PARAMS.order])):
         force += p[p_at + PARAMS.output_c + i] * state[s_at + STATE.membrane + i]
-    if p[p_at + PARAMS.one_sided] != 0.0 and (force < 0.0 or indentation <= 0.0):
-        return 0.0
+    if p[p_at + PARAMS.one_sided] != 0.0:
+        if state[s_at + STATE.in_contact] == 0.0:
+            return 0.0
+        return max(force, 0.0)
     return force
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _membrane_force(
+    p: NDArray[np.float64], state: NDArray[np.float64], at: int, p_at: int
+) -> float:
+    """``C z`` for the states stored at ``state[at:]``."""
+    force = 0.0
+    for i in range(int(p[p_at + PARAMS.order])):
+        force += p[p_at + PARAMS.output_c + i] * state[at + i]
+    return force
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _substeps_one_sided(
+    p: NDArray[np.float64], state: NDArray[np.float64], p_at: int, s_at: int
+) -> None:
+    """The period sub-step by sub-step, with releases and re-contacts (one-sided membrane)."""
+    n = int(p[p_at + PARAMS.order])
+    states = s_at + STATE.membrane
+    scratch = s_at + STATE.scratch
+    for j in range(int(p[p_at + PARAMS.substeps])):
+        if state[s_at + STATE.in_contact] != 0.0:
+            load = state[s_at + STATE.loads + j]
+            for i in range(n):
+                acc = p[p_at + PARAMS.substep_b + i] * load
+                row = p_at + PARAMS.substep_a + i * MAX_ORDER
+                for k in range(n):
+                    acc += p[row + k] * state[states + k]
+                state[scratch + i] = acc
+            force_end = _membrane_force(p, state, scratch, p_at)
+            if force_end >= 0.0:
+                for i in range(n):
+                    state[states + i] = state[scratch + i]
+                continue
+            # released inside this sub-step, where the force crosses zero
+            force_start = max(_membrane_force(p, state, states, p_at), 0.0)
+            touching = force_start / (force_start - force_end)
+            for i in range(n):
+                state[scratch + i] = state[states + i] + touching * (
+                    state[scratch + i] - state[states + i]
+                )
+            residual = _membrane_force(p, state, scratch, p_at)
+            for i in range(n):
+                state[scratch + i] -= residual * p[p_at + PARAMS.release_b + i]
+            # free for the rest of the sub-step: exp(A_free (1 - touching) h), interpolated
+            for i in range(n):
+                acc = 0.0
+                row = p_at + PARAMS.free_a + i * MAX_ORDER
+                for k in range(n):
+                    acc += p[row + k] * state[scratch + k]
+                state[states + i] = state[scratch + i] + (1.0 - touching) * (
+                    acc - state[scratch + i]
+                )
+            state[s_at + STATE.in_contact] = 0.0
+        else:
+            for i in range(n):
+                acc = 0.0
+                row = p_at + PARAMS.free_a + i * MAX_ORDER
+                for k in range(n):
+                    acc += p[row + k] * state[states + k]
+                state[scratch + i] = acc
+            surface = 0.0
+            for i in range(n):
+                state[states + i] = state[scratch + i]
+                surface += p[p_at + PARAMS.surface_gain + i] * state[scratch + i]
+            if state[s_at + STATE.ends + j] >= surface:
+                state[s_at + STATE.in_contact] = 1.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -238,11 +363,15 @@ def contact_period(
     ----------
     p, state
         Vectors holding the membrane's parameters (:class:`ContactParams`) and state
-        (:class:`ContactState`, whose ``loads`` the caller has written); ``state`` is advanced
-        in place.
+        (:class:`ContactState`, whose ``loads`` and ``ends`` the caller has written);
+        ``state`` is advanced in place.
     p_at, s_at
         Where the membrane lies inside larger parameter and state vectors.
     """
+    one_sided = p[p_at + PARAMS.one_sided] != 0.0
+    if one_sided and state[s_at + STATE.in_contact] == 0.0:
+        _substeps_one_sided(p, state, p_at, s_at)
+        return
     n = int(p[p_at + PARAMS.order])
     substeps = int(p[p_at + PARAMS.substeps])
     states = s_at + STATE.membrane
@@ -257,5 +386,8 @@ def contact_period(
         for j in range(substeps):
             acc += p[gains + j] * state[loads + j]
         state[scratch + i] = acc
+    if one_sided and _membrane_force(p, state, scratch, p_at) < 0.0:
+        _substeps_one_sided(p, state, p_at, s_at)  # released during the period
+        return
     for i in range(n):
         state[states + i] = state[scratch + i]

@@ -13,8 +13,10 @@ One control period ``[t_k, t_k+1)`` is split at the controller:
   them;
 * :func:`plant_advance` applies the command over the period: the CR mechanism moves, then
   the stage sub-step by sub-step (friction, a stall) with the head motion and any startle,
-  and the membrane in one fused update from each sub-step's load, the mean of the indentation
-  at its start and end (second-order accurate for a smoothly varying indentation).
+  and the membrane from each sub-step's load, the mean of the indentation at its start and
+  end (second-order accurate for a smoothly varying indentation): in one fused update while
+  the tube stays on it, sub-step by sub-step through a release, a free surface and a
+  re-contact (:mod:`headmotion.plant.contact`).
 
 Every simulator calls these two: the simulation kernel (:mod:`headmotion.sim.kernel`, with
 faults off at compile time: it has none to inject), the procedure kernel
@@ -301,8 +303,9 @@ def plant_advance(
 ) -> float:
     """Apply ``command`` and ``cutter_target`` over period ``k``.
 
-    The stage needs every sub-step (friction); the membrane, linear in its load, takes the
-    period's sub-step loads in one fused update. A stalled stage stays where it is.
+    The stage needs every sub-step (friction); the membrane takes the period's sub-step loads
+    and end indentations (:func:`~headmotion.plant.contact.contact_period`). A stalled stage
+    stays where it is.
 
     Parameters
     ----------
@@ -333,6 +336,7 @@ def plant_advance(
     cutter.cutter_step(p, s, cutter_target, PARAMS.cutter, STATE.cutter)
     stalled = faults.stage_stalled(p, k, PARAMS.faults) if with_faults else False
     loads = STATE.contact + contact.STATE.loads
+    ends = STATE.contact + contact.STATE.ends
     for j in range(n_sub):
         indentation_start = position - head_now
         if stalled:
@@ -343,9 +347,8 @@ def plant_advance(
         head_now = head.head_advance(p, samples, t_sub, s, PARAMS.head, STATE.head)
         if with_faults:
             head_now += faults.head_offset(p, t_sub, PARAMS.faults)
-        s[loads + j] = contact.membrane_load(
-            p, 0.5 * (indentation_start + position - head_now), PARAMS.contact
-        )
+        s[loads + j] = 0.5 * (indentation_start + position - head_now)
+        s[ends + j] = position - head_now  # where a free membrane's surface is met
     contact.contact_period(p, s, PARAMS.contact, STATE.contact)
     s[POSITION] = position
     s[VELOCITY] = velocity
