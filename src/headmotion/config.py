@@ -680,6 +680,13 @@ class ProcedureConfig(Section):
         "paper Tables 1-2 (the gentlest case), assumption A12",
         "head motion of `headmotion procedure` when --head-motion is not given",
     )
+    recommended_mode: str = param(
+        "force+dob",
+        "-",
+        "docs/results.md, `headmotion success-rate` across the envelope (issue 17)",
+        "the compensation mode `--mode best` selects: never below the paper's force+DOB in any "
+        "case of the study beyond the 95% interval",
+    )
 
 
 class CutterConfig(Section):

@@ -22,6 +22,7 @@ from headmotion.cli.app import (
     stdout_console,
     working,
 )
+from headmotion.cli.procedure import BEST, resolve_mode
 from headmotion.config import load_config, to_toml
 from headmotion.control.cascade import MODE_LABELS
 from headmotion.errors import UserError
@@ -84,7 +85,13 @@ def reproduce(
 
 @app.command()
 def simulate(
-    mode: Annotated[str, typer.Option("--mode", help=", ".join(MODE_LABELS.values()) + ".")],
+    mode: Annotated[
+        str,
+        typer.Option(
+            "--mode",
+            help=", ".join(MODE_LABELS.values()) + ", or best (procedure.recommended_mode).",
+        ),
+    ],
     head_motion: Annotated[
         str,
         typer.Option(
@@ -114,15 +121,17 @@ def simulate(
     from headmotion.sim.kernel import RECORD_COLUMNS
     from headmotion.sim.scenario import simulate as run_simulation
 
-    try:
-        selected = Mode.parse(mode)
-    except ValueError:
-        raise UserError(
-            f"--mode {mode!r}: unknown mode (allowed: {', '.join(MODE_LABELS.values())})"
-        ) from None
+    if mode != BEST:
+        try:
+            Mode.parse(mode)
+        except ValueError:
+            raise UserError(
+                f"--mode {mode!r}: unknown mode (allowed: {', '.join(MODE_LABELS.values())}, best)"
+            ) from None
     if out is not None:
         check_timeseries_path(out)
     settings = load_config(preset=preset, path=config)
+    selected = resolve_mode(mode, settings, allow_none=True)
     motion = parse_head_motion(head_motion)
     record_length = motion.natural_duration_s
     if duration is None:
@@ -150,7 +159,7 @@ def simulate(
         )
     if out is not None:
         write_timeseries(out, RECORD_COLUMNS, result.timeseries)
-    summary: dict[str, Any] = result.metrics.summary()
+    summary: dict[str, Any] = {"mode": selected.label, **result.metrics.summary()}
     if json_output:
         typer.echo(json.dumps(summary))
         return

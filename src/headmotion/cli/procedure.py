@@ -38,6 +38,49 @@ def compensation_mode(text: str, allow_none: bool = False) -> Mode:
     return Mode.parse(text)
 
 
+BEST = "best"
+"""``--mode best``: the configured ``procedure.recommended_mode``."""
+
+
+def resolve_mode(text: str, settings: Config, allow_none: bool = False) -> Mode:
+    """``--mode``, with ``best`` resolved to the configured recommended mode.
+
+    Parameters
+    ----------
+    text
+        The option's value: a mode's label or ``best``.
+    settings
+        The configuration (``procedure.recommended_mode``).
+    allow_none
+        Whether ``none`` is allowed.
+
+    Returns
+    -------
+    Mode
+        The mode.
+
+    Raises
+    ------
+    UserError
+        For an unknown mode, or a recommended mode that is none of the procedure's.
+    """
+    if text != BEST:
+        return compensation_mode(text, allow_none)
+    recommended = settings.procedure.recommended_mode
+    if recommended not in PROCEDURE_MODES:
+        raise UserError(
+            f"config: procedure.recommended_mode = {recommended!r} is not a compensation mode "
+            f"(allowed: {', '.join(PROCEDURE_MODES)})"
+        )
+    return Mode.parse(recommended)
+
+
+def check_mode_text(text: str, allow_none: bool = False) -> None:
+    """Reject a bad ``--mode`` before any config is read (``best`` is resolved later)."""
+    if text != BEST:
+        compensation_mode(text, allow_none)
+
+
 def count_option(option: str, text: str, low: int = 1) -> int:
     """A whole number of at least ``low``."""
     try:
@@ -53,7 +96,9 @@ ModeOption = Annotated[
     str,
     typer.Option(
         "--mode",
-        help="Compensation from the touch on: " + ", ".join(PROCEDURE_MODES) + ".",
+        help="Compensation from the touch on: "
+        + ", ".join(PROCEDURE_MODES)
+        + ", or best (procedure.recommended_mode).",
     ),
 ]
 HeadMotionOption = Annotated[
@@ -65,7 +110,14 @@ HeadMotionOption = Annotated[
 ]
 
 
-def _procedure_outputs(settings: Config, result: Any, title: str, out: Path) -> list[Path]:
+def procedure_document(result: Any, mode: str) -> dict[str, Any]:
+    """The procedure's summary with the mode it ran in (``--mode best`` resolved)."""
+    return {"mode": mode, **result.summary()}
+
+
+def _procedure_outputs(
+    settings: Config, result: Any, mode: str, title: str, out: Path
+) -> list[Path]:
     from headmotion.io import write_text, write_timeseries
     from headmotion.report.figures import save_figure
     from headmotion.report.procedure import procedure_figure
@@ -73,7 +125,7 @@ def _procedure_outputs(settings: Config, result: Any, title: str, out: Path) -> 
 
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "procedure.json", out / "procedure.png", out / "timeseries.parquet"]
-    write_text(paths[0], json.dumps(result.summary(), indent=2) + "\n")
+    write_text(paths[0], json.dumps(procedure_document(result, mode), indent=2) + "\n")
     save_figure(procedure_figure(result, settings, title), paths[1])
     write_timeseries(paths[2], RECORD_COLUMNS, result.timeseries)
     return paths
@@ -106,8 +158,9 @@ def procedure(
         from headmotion.report.procedure import timeline_table
         from headmotion.sim.procedure import run_procedure, simulate_procedure
 
-    selected = compensation_mode(mode)
+    check_mode_text(mode)
     settings = load_config(preset=preset, path=config)
+    selected = resolve_mode(mode, settings)
     check_procedure_config(settings)
     motion = parse_head_motion(head_motion or settings.procedure.head_motion)
     faults = [parse_fault(spec, settings, settings.procedure.timeout_s) for spec in fault or []]
@@ -118,11 +171,13 @@ def procedure(
     title = f"Procedure, {selected.label}, {motion.label}"
     if faults:
         title += ", faults " + " ".join(f.label for f in faults)
-    paths = _procedure_outputs(settings, result, title, out)
+    paths = _procedure_outputs(settings, result, selected.label, title, out)
     if json_output:
-        typer.echo(json.dumps(result.summary()))
+        typer.echo(json.dumps(procedure_document(result, selected.label)))
         return
     console = stdout_console()
+    if mode == BEST:
+        console.print(f"--mode best: {selected.label} (procedure.recommended_mode)")
     console.print(timeline_table(result))
     for detection in result.detections:
         seen = (
@@ -168,8 +223,9 @@ def faults(
 
     n_runs = count_option("--runs", runs)
     campaign_seed = count_option("--seed", seed, low=0)
-    selected = compensation_mode(mode)
+    check_mode_text(mode)
     settings = load_config(preset=preset, path=config)
+    selected = resolve_mode(mode, settings)
     check_procedure_config(settings)
     motion = parse_head_motion(head_motion or settings.procedure.head_motion)
     from headmotion.sim.procedure import run_procedure_batch
@@ -197,6 +253,8 @@ def faults(
         typer.echo(json.dumps(summary))
         return
     console = stdout_console()
+    if mode == BEST:
+        console.print(f"--mode best: {selected.label} (procedure.recommended_mode)")
     console.print(campaign_table(summary))
     console.print(
         f"non-finite commands in {summary['non_finite_commands']} runs, out-of-range in "
@@ -215,6 +273,29 @@ def success_rate(
         str, typer.Option("--runs", help="Procedures per case and mode.", metavar=INTEGER)
     ] = "20",
     seed: Annotated[str, typer.Option("--seed", help="Study seed.", metavar=INTEGER)] = "1",
+    modes: Annotated[
+        str | None,
+        typer.Option(
+            "--modes",
+            help="Comma-separated modes to compare (default: every mode but none).",
+            metavar="M1,M2,...",
+        ),
+    ] = None,
+    cases: Annotated[
+        str | None,
+        typer.Option(
+            "--cases",
+            help="Comma-separated default cases to run (default: all; '' for none).",
+            metavar="NAME,...",
+        ),
+    ] = None,
+    head_motion: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--head-motion",
+            help="An extra case, repeatable: " + HEAD_MOTION_HELP + ".",
+        ),
+    ] = None,
     out: Annotated[Path, typer.Option("--out", help="Output directory.", file_okay=False)] = Path(
         "success-out"
     ),
@@ -222,47 +303,82 @@ def success_rate(
     config: ConfigOption = None,
     json_output: JsonOption = False,
 ) -> None:
-    """Procedure success rate, force only against force + DOB, on sines and a startle."""
-    from headmotion.experiments.success import MODES, study_cases, study_markdown, success_study
+    """Procedure success rate of every mode across the envelope: sines, physiological motion,
+    a startle."""
+    from headmotion.experiments.success import (
+        MODES,
+        select_cases,
+        study_document,
+        study_markdown,
+        success_study,
+    )
     from headmotion.io import write_text
     from headmotion.procedure.controller import check_procedure_config
+    from headmotion.report.figures import save_figure
+    from headmotion.report.success import success_figure
 
     n_runs = count_option("--runs", runs)
     study_seed = count_option("--seed", seed, low=0)
+    selected_modes: list[Mode] = list(MODES)
+    if modes is not None:
+        labels = [label.strip() for label in modes.split(",") if label.strip()]
+        if not labels:
+            raise UserError(f"--modes {modes!r}: name at least one mode")
+        wrong = [label for label in labels if label not in PROCEDURE_MODES]
+        if wrong:
+            raise UserError(
+                f"--modes {wrong[0]!r}: not a compensation mode (allowed: "
+                f"{', '.join(PROCEDURE_MODES)})"
+            )
+        selected_modes = list(dict.fromkeys(Mode.parse(label) for label in labels))
+    names = None if cases is None else [n.strip() for n in cases.split(",") if n.strip()]
     settings = load_config(preset=preset, path=config)
     check_procedure_config(settings)
-    total = (len(study_cases(settings)) + 1) * len(MODES) * n_runs
+    study_cases = select_cases(settings, names, head_motion or [])
+    if not study_cases:
+        raise UserError("--cases '': no case left to run (give --head-motion or other cases)")
+    total = len(study_cases) * len(selected_modes) * n_runs
     from headmotion.sim.procedure import run_procedure_batch
 
     with first_run([run_procedure_batch], "success-rate") as note, progress_bar() as progress:
         task = progress.add_task(noted("success-rate study", note), total=total)
         progress.refresh()
         results = success_study(
-            settings, n_runs, study_seed, lambda done, _: progress.update(task, completed=done)
+            settings,
+            n_runs,
+            study_seed,
+            lambda done, _: progress.update(task, completed=done),
+            modes=selected_modes,
+            cases=study_cases,
         )
-    document = {
-        "runs_per_case": n_runs,
-        "seed": study_seed,
-        "cases": [r.as_dict() for r in results],
-    }
+    document = study_document(results, n_runs, study_seed)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "success.json", json.dumps(document, indent=2) + "\n")
     write_text(out / "success.md", study_markdown(results))
+    title = f"Procedure success, {n_runs} runs per case and mode (seed {study_seed})"
+    save_figure(success_figure(results, title), out / "success.png")
     if json_output:
         typer.echo(json.dumps(document))
         return
     table = Table(title=f"Procedure success rate, {n_runs} runs per case", title_justify="left")
     for column in ("case", "mode", "success", "95% CI", "most common failure"):
         table.add_column(column)
+    best = document["best_mode"]
     for r in results:
         failure = next(iter(r.reasons), "-")
         table.add_row(
             r.case,
-            r.mode,
+            r.mode + (" (best)" if best[r.case] == r.mode else ""),
             f"{r.successes}/{r.runs}",
             f"{100 * r.low:.0f}-{100 * r.high:.0f}%",
             failure,
         )
     console = stdout_console()
     console.print(table)
-    console.print(f"Wrote {out / 'success.json'} and {out / 'success.md'}.")
+    recommended = document["recommended_mode"]
+    if recommended is not None:
+        console.print(
+            f"Never below force+dob beyond its 95% interval, most successes: {recommended} "
+            f"(configured procedure.recommended_mode: {settings.procedure.recommended_mode})."
+        )
+    console.print(f"Wrote {out / 'success.json'}, {out / 'success.md'} and {out / 'success.png'}.")

@@ -24,7 +24,12 @@ from headmotion.cli.app import (
     stdout_console,
     working,
 )
-from headmotion.cli.procedure import HeadMotionOption, ModeOption, compensation_mode
+from headmotion.cli.procedure import (
+    HeadMotionOption,
+    ModeOption,
+    check_mode_text,
+    resolve_mode,
+)
 from headmotion.config import load_config
 from headmotion.errors import UserError
 
@@ -236,7 +241,7 @@ def run(
 
     if procedure == hold_force:
         raise UserError("run: give exactly one of --procedure and --hold-force")
-    selected = compensation_mode(mode)
+    check_mode_text(mode)
     address = parse_device_url(device)
     seconds = positive_number("--duration", duration) if duration is not None else None
     if hold_force and seconds is None:
@@ -244,6 +249,7 @@ def run(
     key = read_key(bind, key_file)
     publish, serve, defaults = channel_endpoints(telemetry, commands, no_telemetry, no_commands)
     settings = load_config(preset=preset, path=config)
+    selected = resolve_mode(mode, settings)
     check_procedure_config(settings)
     runtime = settings.runtime
     run_log = (
@@ -312,11 +318,12 @@ def run(
         if run_log is not None:
             run_log.event(float(status.values[6]), "run", "end")  # the last sample's time
             run_log.close()
-    summary = result.summary()
+    summary = {"mode": selected.label, **result.summary()}
     if json_output:
         typer.echo(json.dumps(summary))
         return
     console = stdout_console()
+    console.print(f"Mode: {selected.label}" + (" (--mode best)" if mode == "best" else "") + ".")
     console.print(f"Realtime: {result.realtime.scheduler}; {result.realtime.memory_lock}.")
     jitter = result.jitter_us
     if lockstep:
