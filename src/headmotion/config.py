@@ -620,6 +620,28 @@ class ProcedureConfig(Section):
     touch_timeout_s: float = param(
         6.0, "s", "assumption A12", "time allowed from the start of the approach to the touch", gt=0
     )
+    touch_hold_force_n: float = param(
+        0.015,
+        "N",
+        "assumption A12b",
+        "light force held after the touch while the estimator learns the head motion",
+        gt=0.0,
+    )
+    touch_learn_s: float = param(
+        0.0,
+        "s",
+        "assumption A12b",
+        "hold at touch_hold_force_n after the touch, at least one head period (0: step to "
+        "the working force at once, as before issue 17)",
+        ge=0.0,
+    )
+    touch_ramp_s: float = param(
+        1.0,
+        "s",
+        "assumption A12b",
+        "raised-cosine ramp from touch_hold_force_n to the working force after the hold",
+        gt=0.0,
+    )
     settle_band_n: float = param(
         0.015,
         "N",

@@ -138,9 +138,48 @@ def test_faults_bad_input_is_one_line(tmp_path: Path, capsys, argv, fragment) ->
 
 
 def test_success_rate_outputs(tmp_path: Path, capsys) -> None:
-    code, out, _ = run(["success-rate", "--runs", "1", "--out", str(tmp_path)], capsys)
+    record = tmp_path / "head.csv"
+    record.write_text("time_s,displacement_mm\n0,0\n5,0.3\n10,0\n")
+    argv = ["success-rate", "--runs", "1", "--modes", "force,force+dob", "--cases"]
+    argv += ["sine-0.5Hz-2.0mm,startle", "--head-motion", str(record), "--out", str(tmp_path)]
+    code, out, _ = run(argv, capsys)
     assert code == 0
-    assert "sine-0.5Hz-2.0mm" in out and "startle" in out
+    assert "sine-0.5Hz-2.0mm" in out and "startle" in out and "(best)" in out
     document = json.loads((tmp_path / "success.json").read_text())
-    assert document["runs_per_case"] == 1
+    assert document["runs_per_case"] == 1 and document["modes"] == ["force", "force+dob"]
     assert {"case", "mode", "runs", "successes", "rate", "ci95"} <= set(document["cases"][0])
+    assert [row["case"] for row in document["cases"][::2]] == [
+        "sine-0.5Hz-2.0mm",
+        "startle",
+        str(record),
+    ]
+    assert set(document["best_mode"]) == {"sine-0.5Hz-2.0mm", "startle", str(record)}
+    assert (tmp_path / "success.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--modes", "force,fast"], "--modes 'fast': not a compensation mode (allowed: force,"),
+        (["--modes", ","], "--modes ',': name at least one mode"),
+        (["--cases", "sine-9Hz"], "--cases 'sine-9Hz': unknown case (allowed: sine-0.05Hz"),
+        (["--cases", ""], "--cases '': no case left to run"),
+        (["--head-motion", "sine:0.1"], "--head-motion 'sine:0.1': expected sine:FREQ_HZ:AMP_MM"),
+    ],
+)
+def test_success_rate_bad_input_is_one_line(tmp_path: Path, capsys, argv, fragment) -> None:
+    assert_user_error(["success-rate", "--out", str(tmp_path / "out"), *argv], capsys, fragment)
+    assert not (tmp_path / "out").exists()
+
+
+def test_mode_best_is_the_recommended_mode_and_named(tmp_path: Path, capsys) -> None:
+    overlay = tmp_path / "best.toml"
+    overlay.write_text('[procedure]\nrecommended_mode = "force+dob3"\n')
+    argv = ["procedure", "--mode", "best", "--config", str(overlay), "--out", str(tmp_path)]
+    code, out, _ = run([*argv, "--json"], capsys)
+    assert code == 0 and json.loads(out)["mode"] == "force+dob3"
+    assert json.loads((tmp_path / "procedure.json").read_text())["mode"] == "force+dob3"
+    overlay.write_text('[procedure]\nrecommended_mode = "none"\n')
+    assert_user_error(
+        argv, capsys, "config: procedure.recommended_mode = 'none' is not a compensation mode"
+    )

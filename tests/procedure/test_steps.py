@@ -144,6 +144,36 @@ def test_settle_timeout(config) -> None:
     assert s[S.reason] == steps.REASON_NOT_SETTLED
 
 
+def test_a_learning_touch_holds_a_light_force_then_ramps_in_a_raised_cosine(config) -> None:
+    learning = with_overrides(config, {"procedure": {"touch_learn_s": 2.0, "touch_ramp_s": 1.0}})
+    p, s = approach(learning)
+    assert step(p, s, force=0.0101) == "SETTLE"
+    assert s[S.setpoint] == 0.015  # touch_hold_force_n
+    # the hold: 2000 samples at 15 mN, the force error in the band or not, no dwell, no timeout
+    for _ in range(2000):
+        assert step(p, s, force=0.1) == "SETTLE"
+        assert s[S.setpoint] == 0.015
+    # the ramp: 15 -> 40 mN as 15 + 25 (1 - cos(pi k / 1000)) / 2 mN, k = 1..1000 its samples
+    profile = []
+    for _ in range(1000):
+        assert step(p, s, force=0.1) == "SETTLE"
+        profile.append(s[S.setpoint])
+    k = np.arange(1, 1001)
+    expected = 0.015 + 0.025 * 0.5 * (1.0 - np.cos(np.pi * k / 1000))
+    np.testing.assert_allclose(profile, expected, rtol=0, atol=1e-15)
+    assert profile[-1] == 0.04
+    # then the dwell of the working force, its 5 s timeout counted from the end of the ramp
+    assert run_until(p, s, "FAILED", force=0.1) == 5000
+    assert s[S.reason] == steps.REASON_NOT_SETTLED
+
+
+def test_without_the_learning_hold_the_touch_is_unchanged(config) -> None:
+    assert config.procedure.touch_learn_s == 0.0
+    p, s = approach(config)
+    assert step(p, s, force=0.0101) == "SETTLE" and s[S.setpoint] == 0.04
+    assert run_until(p, s, "MYRINGOTOMY", force=0.04) == 500
+
+
 def myringotomy(config):
     p, s = settle(config)
     run_until(p, s, "MYRINGOTOMY", force=0.04)

@@ -6,10 +6,12 @@ the same sensors, noise streams and calibration), for ``experiment.duration_s`` 
 metrics over the window from ``experiment.window_start_s``; each mode also runs the whole
 procedure on the case's motion.
 
-The best mode is the one with the lowest geometric mean, over the cases, of its RMS true-force
-error relative to ``force+dob``, among the modes that stay stable, by the linear analysis, for
-every membrane stiffness from 0.5 to 2 times the nominal P_fn (the linear analysis): a
-mode that is better on average but can go unstable for another patient is not the best.
+The best mode is, among the modes that stay stable, by the linear analysis, for every membrane
+stiffness from 0.5 to 2 times the nominal P_fn, the one whose whole procedure succeeds in the
+most cases, and among equals the one with the lowest geometric mean, over the cases, of its RMS
+true-force error relative to ``force+dob``: a mode that is better on average but can go
+unstable for another patient is not the best, and neither is one that holds the force tightly
+but ends more procedures.
 """
 
 from __future__ import annotations
@@ -185,7 +187,7 @@ def run_comparison(
         }
         for mode in selected
     }
-    best = _best_mode(selected, ratios, robust)
+    best = _best_mode(selected, ratios, robust, outcomes)
     return Comparison(config.preset, window, selected, outcomes, robust, best, ratios)
 
 
@@ -201,13 +203,30 @@ def geometric_mean(values: Sequence[float]) -> float:
     return math.exp(sum(math.log(max(v, 1e-12)) for v in values) / len(values))
 
 
+def procedure_successes(outcomes: Sequence[CaseOutcome], label: str) -> int:
+    """In how many cases the whole procedure succeeded in mode ``label`` (0 without procedures)."""
+    return sum(bool(case.modes[label].procedure_success) for case in outcomes)
+
+
 def _best_mode(
-    modes: Sequence[Mode], ratios: dict[str, dict[str, float]], robust: dict[str, bool]
+    modes: Sequence[Mode],
+    ratios: dict[str, dict[str, float]],
+    robust: dict[str, bool],
+    outcomes: Sequence[CaseOutcome] = (),
 ) -> str | None:
+    """The robustly stable compensating mode whose procedure succeeds in the most cases, and
+    among equals the lowest geometric mean of the RMS force error relative to force+DOB: a
+    mode that holds the force more tightly but ends more procedures is not the best."""
     candidates = [m.label for m in modes if m.compensates and robust.get(m.label, False)]
     if not candidates:
         return None
-    return min(candidates, key=lambda label: geometric_mean(list(ratios[label].values())))
+    return min(
+        candidates,
+        key=lambda label: (
+            -procedure_successes(outcomes, label),
+            geometric_mean(list(ratios[label].values())),
+        ),
+    )
 
 
 @dataclass

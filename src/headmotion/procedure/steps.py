@@ -11,7 +11,10 @@ SELF_TEST_ENCODER         (a)   move back by ``encoder_test_mm`` and return; the
 APPROACH                  (b)   toward the membrane at ``approach_speed_mm_s`` until the
                                 force crosses ``touch_threshold_n``
 SETTLE                    (b)   compensation engaged (the selected mode) from the touch on;
-                                wait until ``|F - F_ref| <= settle_band_n`` for the dwell
+                                with ``touch_learn_s > 0`` hold ``touch_hold_force_n`` that
+                                long while the estimator learns the head motion, then ramp
+                                to the working force over ``touch_ramp_s``; then wait until
+                                ``|F - F_ref| <= settle_band_n`` for the dwell
 MYRINGOTOMY               (c)   the CR mechanism moves the cutter out, holds it for the
                                 incision, and brings it back just inside the tube
 INSERTION_DWELL           (d)   the force error must again stay inside the band for the dwell
@@ -144,6 +147,9 @@ class ProcedureParams(NamedTuple):
     approach_step: int = 1
     touch_threshold: int = 1
     touch_timeout: int = 1
+    touch_hold_force: int = 1  # N, held while the estimator learns the head motion
+    touch_learn: int = 1  # samples of that hold (0: straight to the working force)
+    touch_ramp: int = 1  # samples of the raised-cosine ramp to the working force
     desired_force: int = 1
     band: int = 1
     dwell: int = 1
@@ -249,6 +255,9 @@ class Procedure:
             "approach_step": pr.approach_speed_mm_s * ts,
             "touch_threshold": pr.touch_threshold_n,
             "touch_timeout": samples(pr.touch_timeout_s),
+            "touch_hold_force": pr.touch_hold_force_n,
+            "touch_learn": round(pr.touch_learn_s / ts),
+            "touch_ramp": samples(pr.touch_ramp_s),
             "desired_force": c.force_controller.desired_force_n,
             "band": pr.settle_band_n,
             "dwell": samples(pr.settle_dwell_s),
@@ -564,11 +573,16 @@ def procedure_step(
         s[s_at + STATE.reference] += p[p_at + PARAMS.approach_step]
         if force > p[p_at + PARAMS.touch_threshold]:
             s[s_at + STATE.control] = COMPENSATION
-            s[s_at + STATE.setpoint] = p[p_at + PARAMS.desired_force]
+            learns = p[p_at + PARAMS.touch_learn] > 0.0
+            s[s_at + STATE.setpoint] = (
+                p[p_at + PARAMS.touch_hold_force] if learns else p[p_at + PARAMS.desired_force]
+            )
             s[s_at + STATE.offset] = 0.0
             go(s, SETTLE, s_at)
         elif elapsed >= p[p_at + PARAMS.touch_timeout]:
             fail(s, REASON_NO_TOUCH, s_at)
+    elif step == SETTLE and touch_learning(p, s, p_at, s_at):
+        pass  # a light force while the estimator learns the motion, then the ramp
     elif step == SETTLE or step == INSERTION_DWELL:
         if step == INSERTION_DWELL and pause_alarm:
             pause(p, s, step, p_at, s_at)
@@ -648,6 +662,49 @@ def procedure_step(
             # past the pause's early warning: the incision or the insertion is compromised
             s[s_at + STATE.violation] = 1.0
             fail(s, REASON_CRITERIA, s_at)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def touch_learning(
+    p: NDArray[np.float64], s: NDArray[np.float64], p_at: int = 0, s_at: int = 0
+) -> bool:
+    """SETTLE's first two phases after a light touch: hold ``touch_hold_force`` for
+    ``touch_learn`` samples (phase 0), then ramp to the working force in a raised cosine
+    (phase 1), with no step in the force rate at either end. True while either lasts; the
+    dwell and its timeout start when it ends.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the procedure's parameters (:class:`ProcedureParams`) and state
+        (:class:`ProcedureState`).
+    p_at, s_at
+        Where the procedure lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    bool
+        Whether the touch is still holding or ramping.
+    """
+    if p[p_at + PARAMS.touch_learn] <= 0.0:
+        return False
+    phase = int(s[s_at + STATE.phase])
+    if phase == 0:
+        if s[s_at + STATE.phase_samples] >= p[p_at + PARAMS.touch_learn]:
+            next_phase(s, s_at)
+        return True
+    if phase == 1:
+        hold = p[p_at + PARAMS.touch_hold_force]
+        desired = p[p_at + PARAMS.desired_force]
+        progress = min(s[s_at + STATE.phase_samples] / p[p_at + PARAMS.touch_ramp], 1.0)
+        s[s_at + STATE.setpoint] = hold + (desired - hold) * 0.5 * (1.0 - np.cos(np.pi * progress))
+        if progress >= 1.0:
+            s[s_at + STATE.setpoint] = desired
+            next_phase(s, s_at)
+            s[s_at + STATE.samples] = 0.0  # the settle timeout counts from the working force
+            s[s_at + STATE.dwell] = 0.0
+        return True
+    return False
 
 
 @njit(cache=True, inline="always", error_model="numpy")
