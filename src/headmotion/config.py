@@ -703,11 +703,11 @@ class ProcedureConfig(Section):
         "head motion of `headmotion procedure` when --head-motion is not given",
     )
     recommended_mode: str = param(
-        "force+dob",
+        "force+dob3+lead+afc",
         "-",
-        "docs/results.md, `headmotion success-rate` across the envelope (issue 17)",
-        "the compensation mode `--mode best` selects: never below the paper's force+DOB in any "
-        "case of the study beyond the 95% interval",
+        "docs/results.md, `headmotion success-rate --runs 50 --seed 1` (issue 17)",
+        "the compensation mode `--mode best` selects: robustly stable, never below the paper's "
+        "force+DOB in any case of the study beyond the 95% interval, the most successes",
     )
 
 

@@ -86,6 +86,9 @@ def test_recommended_mode_is_never_below_force_dob_beyond_its_interval() -> None
     ]
     assert recommended_mode(results) == "force+dob3+lead"
     assert recommended_mode([r for r in results if r.mode != "force+dob"]) is None
+    # a mode that is not robustly stable is never recommended
+    unstable = {"force+dob": True, "force+dob3": True, "force+dob3+lead": False}
+    assert recommended_mode(results, unstable) == "force+dob"
     document = study_document(results, 50, 1)
     assert document["best_mode"] == {"a": "force+dob3", "b": "force+dob"}
     assert document["recommended_mode"] == "force+dob3+lead"

@@ -351,7 +351,10 @@ def success_rate(
             modes=selected_modes,
             cases=study_cases,
         )
-    document = study_document(results, n_runs, study_seed)
+    from headmotion.experiments.compare import robust_stability
+
+    robust = robust_stability(settings, selected_modes)
+    document = study_document(results, n_runs, study_seed, robust)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "success.json", json.dumps(document, indent=2) + "\n")
     write_text(out / "success.md", study_markdown(results))
@@ -378,7 +381,8 @@ def success_rate(
     recommended = document["recommended_mode"]
     if recommended is not None:
         console.print(
-            f"Never below force+dob beyond its 95% interval, most successes: {recommended} "
+            "Robustly stable, never below force+dob beyond its 95% interval, most successes: "
+            f"{recommended} "
             f"(configured procedure.recommended_mode: {settings.procedure.recommended_mode})."
         )
     console.print(f"Wrote {out / 'success.json'}, {out / 'success.md'} and {out / 'success.png'}.")

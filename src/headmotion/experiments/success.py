@@ -12,8 +12,10 @@ the steps that mode's own baseline run spent in contact. The success rate comes 
 Wilson interval (:func:`headmotion.statistics.wilson`).
 
 A case's **best mode** is the one with the most successes, then the highest Wilson lower
-bound. The **recommended mode** (:func:`recommended_mode`) is the mode never below the paper's
-force+DOB beyond its 95% interval in any case, with the most successes over all cases.
+bound. The **recommended mode** (:func:`recommended_mode`) is, among the modes robustly stable
+for a membrane from 0.5 to 2 times P_fn (:func:`headmotion.experiments.compare.robust_stability`,
+when given), the mode never below the paper's force+DOB beyond its 95% interval in any case,
+with the most successes over all cases.
 """
 
 from __future__ import annotations
@@ -288,7 +290,9 @@ def best_modes(results: Sequence[CaseResult]) -> dict[str, str]:
     return best
 
 
-def recommended_mode(results: Sequence[CaseResult]) -> str | None:
+def recommended_mode(
+    results: Sequence[CaseResult], robust: dict[str, bool] | None = None
+) -> str | None:
     """The mode never below the paper's force+DOB beyond its 95% interval in any case, and
     among those the one with the most successes over all cases.
 
@@ -296,6 +300,9 @@ def recommended_mode(results: Sequence[CaseResult]) -> str | None:
     ----------
     results
         :func:`success_study` (force+DOB must be among its modes).
+    robust
+        Mode label to whether it stays stable for every membrane of the robustness range; a
+        mode marked False is never recommended (a patient's stiffness is not known).
 
     Returns
     -------
@@ -306,7 +313,9 @@ def recommended_mode(results: Sequence[CaseResult]) -> str | None:
     reference = REFERENCE_MODE.label
     if not by_case or any(reference not in modes for modes in by_case.values()):
         return None
-    labels = list(next(iter(by_case.values())))
+    labels = [
+        label for label in next(iter(by_case.values())) if robust is None or robust.get(label, True)
+    ]
     eligible = [
         label
         for label in labels
@@ -321,7 +330,9 @@ def recommended_mode(results: Sequence[CaseResult]) -> str | None:
     )
 
 
-def study_document(results: Sequence[CaseResult], runs: int, seed: int) -> dict[str, Any]:
+def study_document(
+    results: Sequence[CaseResult], runs: int, seed: int, robust: dict[str, bool] | None = None
+) -> dict[str, Any]:
     """The study as ``headmotion success-rate --json`` prints it.
 
     Parameters
@@ -330,6 +341,8 @@ def study_document(results: Sequence[CaseResult], runs: int, seed: int) -> dict[
         :func:`success_study`.
     runs, seed
         The study's runs per case and mode, and its seed.
+    robust
+        The modes' robust stability (:func:`recommended_mode`), reported beside.
 
     Returns
     -------
@@ -343,7 +356,8 @@ def study_document(results: Sequence[CaseResult], runs: int, seed: int) -> dict[
         "modes": list(dict.fromkeys(r.mode for r in results)),
         "cases": [r.as_dict() for r in results],
         "best_mode": best_modes(results),
-        "recommended_mode": recommended_mode(results),
+        "recommended_mode": recommended_mode(results, robust),
+        "robust_stability": robust,
         "max_true_force_n": max((r.max_true_force_n for r in results), default=math.nan),
     }
 
