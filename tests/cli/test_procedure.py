@@ -183,3 +183,12 @@ def test_mode_best_is_the_recommended_mode_and_named(tmp_path: Path, capsys) -> 
     assert_user_error(
         argv, capsys, "config: procedure.recommended_mode = 'none' is not a compensation mode"
     )
+
+
+def test_simulate_mode_best_names_the_mode_it_resolved_to(capsys) -> None:
+    argv = ["simulate", "--mode", "best", "--head-motion", "sine:0.1:1", "--duration", "25"]
+    code, out, _ = run([*argv, "--json"], capsys)
+    assert code == 0 and json.loads(out)["mode"] == "force+dob3+lead+afc"
+    code, out, _ = run(argv, capsys)
+    assert code == 0 and "mode force+dob3+lead+afc" in out
+    assert_user_error(["simulate", "--mode", "bestest"], capsys, "(allowed: none, force,")
