@@ -191,4 +191,8 @@ def test_simulate_mode_best_names_the_mode_it_resolved_to(capsys) -> None:
     assert code == 0 and json.loads(out)["mode"] == "force+dob3+lead+afc"
     code, out, _ = run(argv, capsys)
     assert code == 0 and "mode force+dob3+lead+afc" in out
-    assert_user_error(["simulate", "--mode", "bestest"], capsys, "(allowed: none, force,")
+    assert_user_error(
+        ["simulate", "--mode", "bestest", "--head-motion", "sine:0.1:1"],
+        capsys,
+        "--mode 'bestest': unknown mode (allowed: none, force,",
+    )
