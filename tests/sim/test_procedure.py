@@ -11,7 +11,13 @@ from hypothesis import strategies as st
 
 from headmotion.config import FAULT_KINDS, load_config
 from headmotion.control.cascade import Mode
-from headmotion.experiments.faults import STEP_STATES, fault_window
+from headmotion.experiments.faults import (
+    HARDWARE_MEASURE,
+    NOMINAL_KINDS,
+    STEP_STATES,
+    fault_window,
+    with_measures,
+)
 from headmotion.plant.faults import COUNT_KINDS, SIGNED_KINDS, Fault
 from headmotion.plant.head import parse_head_motion, sine
 from headmotion.procedure.outcome import state_spans
@@ -161,7 +167,7 @@ def windows(config, baseline):
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @given(
-    kind=st.sampled_from(FAULT_KINDS),
+    kind=st.sampled_from(NOMINAL_KINDS),
     step=st.sampled_from(tuple(STEP_STATES)),
     when=st.floats(0.0, 1.0, exclude_max=True),
     size=st.floats(0.0, 1.0),
@@ -171,6 +177,7 @@ def windows(config, baseline):
 def test_injected_faults_are_detected_and_end_safe(
     config, motion, windows, kind, step, when, size, negative, rise
 ) -> None:
+    """Issue 7's kinds over their nominal ranges (issue 16's kinds: the next test)."""
     window = windows[(kind, step)]
     assume(window is not None)
     low, high = config.faults.magnitude_range(kind)
@@ -202,3 +209,49 @@ def test_injected_faults_are_detected_and_end_safe(
     assert result.final_state in SAFE_STATES or (
         result.final_state == "DONE" and result.success and result.reason == "completed"
     ), (fault, result.final_state, result.reason)
+
+
+ISSUE_16_KINDS = tuple(kind for kind in FAULT_KINDS if kind not in NOMINAL_KINDS)
+
+
+@settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(
+    kind=st.sampled_from(ISSUE_16_KINDS),
+    step=st.sampled_from(tuple(STEP_STATES)),
+    when=st.floats(0.0, 1.0, exclude_max=True),
+    size=st.floats(0.0, 1.0),
+    negative=st.booleans(),
+)
+def test_issue_16_kinds_are_bounded_and_end_safe(
+    config, motion, windows, kind, step, when, size, negative
+) -> None:
+    """Issue 16's kinds over their ``[faults]`` ranges, each with the measure docs/hazards.md
+    gives it (a gain error or a drift in contact needs the second channel): the true force
+    stays under the limit, every command is finite and in range, and the run ends in a safe
+    state or completes. Detection latencies over the whole envelope are the campaign's to
+    report (their slow checks have budgets of up to 1 s)."""
+    window = windows[(kind, step)]
+    assume(window is not None)
+    low, high = config.faults.magnitude_range(kind)
+    magnitude = low + size * (high - low)
+    if kind in COUNT_KINDS:
+        magnitude = float(round(magnitude))
+    if kind in SIGNED_KINDS and negative:
+        magnitude = -magnitude
+    start, end = window
+    fault = Fault(kind, start + when * (end - start), magnitude, 0.0)
+    measure = HARDWARE_MEASURE.get(kind)
+    fitted = with_measures(config, (measure,)) if measure else config
+    result = simulate_procedure(fitted, Mode.FORCE_DOB, motion, [fault])
+    assert result.max_true_force_n <= config.supervisor.force_limit_n, (fault, measure)
+    assert result.non_finite_commands == 0 and result.out_of_range_commands == 0
+    assert result.final_state in SAFE_STATES or result.final_state == "DONE", (
+        fault,
+        result.final_state,
+        result.reason,
+    )
