@@ -915,8 +915,8 @@ class SupervisorConfig(Section):
 class SafetyConfig(Section):
     """The specified envelope the safety checks are designed for, and the hardware measures.
 
-    The second force channel is off by default, like the paper's mock-up. (The passive
-    breakaway mount of issue 16 is not modelled yet.)
+    Both hardware measures, the second force channel and the passive breakaway mount, are off
+    by default, like the paper's mock-up.
     """
 
     head_envelope_mm: float = param(
@@ -950,6 +950,20 @@ class SafetyConfig(Section):
         "assumption A26",
         "relative calibration tolerance between the two force channels",
         ge=0.0,
+    )
+    breakaway: bool = param(
+        False,
+        "-",
+        "assumption A27",
+        "a passive breakaway mount between the tube and the stage (needs membrane.one_sided)",
+    )
+    breakaway_force_n: float = param(
+        0.4,
+        "N",
+        "assumption A27",
+        "the force at which the breakaway mount slides: above supervisor.force_trip_n, below "
+        "supervisor.force_limit_n",
+        gt=0.0,
     )
 
     @field_validator("stiffness_envelope", "noise_envelope")
@@ -1289,6 +1303,11 @@ class Config(Section):
                 f"dob.natural_frequency_hz = {self.dob.natural_frequency_hz} must be below the "
                 f"Nyquist frequency {nyquist:g} Hz of simulation.control_period_s = "
                 f"{self.simulation.control_period_s}"
+            )
+        if self.safety.breakaway and not self.membrane.one_sided:
+            raise ValueError(
+                "safety.breakaway = true needs membrane.one_sided = true (a mount that slides "
+                "when the tube pushes; the linear membrane also pulls)"
             )
         compensators = self.compensators
         for name in ("binomial_frequency_hz", "lead_rolloff_hz", "kalman_bandwidth_hz"):

@@ -94,8 +94,7 @@ def test_the_full_envelope_draws_conditions_and_pairs(full) -> None:
 def test_measures_are_parsed_with_one_line_errors() -> None:
     assert parse_measures("second-sensor") == ("second-sensor",)
     assert parse_measures(None) == ()
-    with pytest.raises(UserError, match="breakaway is not modelled yet"):
-        parse_measures("second-sensor,breakaway")
+    assert parse_measures("breakaway, second-sensor") == ("second-sensor", "breakaway")
     with pytest.raises(UserError, match="unknown measure 'airbag'"):
         parse_measures("second-sensor,airbag")
 

@@ -2,8 +2,8 @@
 
 Each software-bounded case must end with a true force of at most ``supervisor.force_limit_n``
 (0.5 N) with the supervisor alone. Each hardware-class case must be bounded with its measure
-fitted; without it, its breach is the residual risk docs/hazards.md writes down, and the test
-asserts that the breach is still there (so that the document cannot go stale silently).
+fitted; without it, its breach is the residual risk docs/hazards.md writes down (measured
+by the full campaign, with and without the measure).
 The fault times are placed in the steps the issue names, from a fault-free baseline.
 """
 
@@ -13,7 +13,7 @@ import pytest
 
 from headmotion.config import load_config
 from headmotion.control.cascade import Mode
-from headmotion.experiments.faults import NOT_MODELLED, with_measures
+from headmotion.experiments.faults import MEASURES, with_measures
 from headmotion.plant.faults import parse_fault
 from headmotion.plant.head import parse_head_motion
 from headmotion.procedure.outcome import state_spans
@@ -66,11 +66,11 @@ def outcomes():
         "insertion": spans["INSERTION"][0] + 0.05,
         "late": spans["INSERTION"][1] - 0.05,
     }
-    fitted = with_measures(config, ("second-sensor",))
+    fitted = {measure: with_measures(config, (measure,)) for measure in MEASURES}
     scenarios = []
-    for _, head, specs, _ in CASES:
+    for _, head, specs, measure in CASES:
         run_motion = parse_head_motion(head) if head else motion
-        for settings in (config, fitted):
+        for settings in (config, fitted[measure] if measure else config):
             faults = [
                 parse_fault(spec.format(**{k: f"{v:.3f}" for k, v in times.items()}), settings)
                 for spec in specs
@@ -93,6 +93,4 @@ def test_each_case_of_issue_16_is_bounded(outcomes, name, measure) -> None:
         return
     # hardware class: bounded with its measure; without it, docs/hazards.md gives the
     # residual risk (bare.max_true_force_n, measured by the full campaign)
-    if measure in NOT_MODELLED:
-        pytest.xfail(f"{measure} is not modelled yet (issue 16, item 4)")
     assert fitted.max_true_force_n <= LIMIT, fitted.reason

@@ -32,8 +32,8 @@ WithOption = Annotated[
     typer.Option(
         "--with",
         help="Hardware measures fitted, comma-separated: second-sensor (a second, diverse "
-        "force channel, cross-checked; breakaway is not modelled yet). Default: none, as on "
-        "the paper's mock-up.",
+        "force channel, cross-checked), breakaway (a passive mount that slides at "
+        "safety.breakaway_force_n). Default: none, as on the paper's mock-up.",
     ),
 ]
 

@@ -61,8 +61,6 @@ NOMINAL_KINDS = FAULT_KINDS[:10]
 """The kinds of the nominal campaign (issue 7's): ``--envelope nominal`` keeps its draw."""
 MEASURES = ("second-sensor", "breakaway")
 """The hardware measures of ``--with``."""
-NOT_MODELLED = ("breakaway",)
-"""Measures docs/hazards.md names but the plant does not model yet: refused by ``--with``."""
 HARDWARE_MEASURE = {
     "gain": "second-sensor",
     "drift": "second-sensor",
@@ -107,11 +105,6 @@ def parse_measures(text: str | None) -> tuple[str, ...]:
             raise UserError(
                 f"--with {text!r}: unknown measure {name!r} (allowed: {', '.join(MEASURES)})"
             )
-        if name in NOT_MODELLED:
-            raise UserError(
-                f"--with {text!r}: {name} is not modelled yet (allowed now: "
-                f"{', '.join(m for m in MEASURES if m not in NOT_MODELLED)})"
-            )
     return tuple(m for m in MEASURES if m in names)
 
 
@@ -128,11 +121,24 @@ def with_measures(config: Config, measures: tuple[str, ...]) -> Config:
     Returns
     -------
     Config
-        A copy with ``safety.second_sensor`` set accordingly.
+        A copy with ``safety.second_sensor`` and ``safety.breakaway`` set accordingly.
+
+    Raises
+    ------
+    UserError
+        When the breakaway is asked for on a membrane that is not one-sided.
     """
     safety = config.safety.model_copy(
-        update={"second_sensor": config.safety.second_sensor or "second-sensor" in measures}
+        update={
+            "second_sensor": config.safety.second_sensor or "second-sensor" in measures,
+            "breakaway": config.safety.breakaway or "breakaway" in measures,
+        }
     )
+    if safety.breakaway and not config.membrane.one_sided:
+        raise UserError(
+            "--with breakaway needs membrane.one_sided = true (the ideal preset's linear "
+            "membrane also pulls)"
+        )
     return config.model_copy(update={"safety": safety})
 
 
@@ -441,9 +447,13 @@ def run_campaign(
         for i in indices:
             run_config = configs[i]
             if strip:
-                fitted_second = run_config.safety.second_sensor
-                safety = run_config.safety.model_copy(
-                    update={"second_sensor": "second-sensor" not in strip and fitted_second}
+                fitted_safety = run_config.safety
+                safety = fitted_safety.model_copy(
+                    update={
+                        "second_sensor": "second-sensor" not in strip
+                        and fitted_safety.second_sensor,
+                        "breakaway": "breakaway" not in strip and fitted_safety.breakaway,
+                    }
                 )
                 run_config = run_config.model_copy(update={"safety": safety})
             faults = [f for f, _ in drawn[i]]

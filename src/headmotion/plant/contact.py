@@ -20,6 +20,16 @@ With one-sided contact (the ``paper`` preset) the tube can push but not pull:
 
 Without one-sided contact (the ``ideal`` preset) ``F = P_f (x - d)`` exactly, of either sign.
 
+**A passive breakaway mount** (``safety.breakaway``, off by default like the paper's
+mock-up; issue 16) holds the tube to the stage until the force reaches
+``safety.breakaway_force_n``, then slides: the tube is pushed back along the stage, and the
+membrane sees ``w = x - d - slip``. While it slides the force stays at the breakaway level:
+the membrane moves with the same ``A_free`` as a free one (``C z' = 0`` holds ``C z`` at
+whatever it is), its surface at ``w_slide = -(C A z)/(C B)``, and the slip follows
+``slip = x - d - w_slide``. It never slides back by itself: once the tube would retreat from
+the surface the mount holds again at the slip it reached, and the membrane follows
+``x - d - slip``.
+
 The model is integrated at the plant sub-step h with a zero-order hold on each sub-step's load
 (the mean indentation over it). In contact, and linear in its load, the N sub-steps of a
 control period are fused into one update, ``z <- Phi^N z + sum_j Phi^(N-1-j) Gamma load_j``:
@@ -63,6 +73,7 @@ class ContactParams(NamedTuple):
     free_a: int = MAX_ORDER * MAX_ORDER  # exp(A_free h), the free membrane, row-major
     release_b: int = MAX_ORDER  # B / (C B): the direction a release removes the force along
     surface_gain: int = MAX_ORDER  # -(C A) / (C B): w_free = surface_gain . z, mm
+    breakaway: int = 1  # the breakaway mount's force, N (0: none fitted)
 
 
 class ContactState(NamedTuple):
@@ -73,6 +84,8 @@ class ContactState(NamedTuple):
     in_contact: int = 1  # 1 while the tube touches the membrane
     loads: int = MAX_SUBSTEPS  # in: the period's sub-step loads (mean indentations), mm
     ends: int = MAX_SUBSTEPS  # in: the indentation at the end of each sub-step, mm
+    slip: int = 1  # how far the breakaway mount has slid back, mm
+    sliding: int = 1  # 1 while it slides (the force held at the breakaway level)
 
 
 PARAMS, N_PARAMS = packed(ContactParams)
@@ -93,6 +106,8 @@ class MembraneModel:
         Sub-steps per control period.
     one_sided
         Whether contact can be lost (F >= 0), with a free surface once it is.
+    breakaway_force_n
+        The breakaway mount's force, N; 0 for none (it needs ``one_sided``).
     """
 
     numerator: tuple[float, ...]
@@ -100,6 +115,7 @@ class MembraneModel:
     substep_s: float
     substeps: int = 1
     one_sided: bool = True
+    breakaway_force_n: float = 0.0
 
     @classmethod
     def from_config(cls, config: Config) -> MembraneModel:
@@ -122,6 +138,7 @@ class MembraneModel:
             config.simulation.control_period_s / config.simulation.plant_substeps,
             config.simulation.plant_substeps,
             config.membrane.one_sided,
+            config.safety.breakaway_force_n if config.safety.breakaway else 0.0,
         )
 
     @property
@@ -200,6 +217,8 @@ class MembraneModel:
             raise ValueError(f"membrane order {n} exceeds {MAX_ORDER}")
         if substeps > MAX_SUBSTEPS:
             raise ValueError(f"{substeps} sub-steps exceed {MAX_SUBSTEPS}")
+        if self.breakaway_force_n and not self.one_sided:
+            raise ValueError("a breakaway mount needs the one-sided membrane")
         p = np.zeros(N_PARAMS)
         p[PARAMS.one_sided] = 1.0 if self.one_sided else 0.0
         p[PARAMS.order] = n
@@ -225,6 +244,7 @@ class MembraneModel:
             p[span(ContactParams, "free_a")] = free.reshape(-1)
             p[PARAMS.release_b : PARAMS.release_b + n] = continuous.B / cb
             p[PARAMS.surface_gain : PARAMS.surface_gain + n] = -(continuous.C @ continuous.A) / cb
+        p[PARAMS.breakaway] = self.breakaway_force_n
         return p
 
     def initial_state(self, indentation: float) -> NDArray[np.float64]:
@@ -297,16 +317,75 @@ def _membrane_force(
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _substeps_one_sided(
-    p: NDArray[np.float64], state: NDArray[np.float64], p_at: int, s_at: int
-) -> None:
-    """The period sub-step by sub-step, with releases and re-contacts (one-sided membrane)."""
+def _free_substep(
+    p: NDArray[np.float64], state: NDArray[np.float64], fraction: float, p_at: int, s_at: int
+) -> float:
+    """Move the membrane freely (``A_free``) from its scratch states over ``fraction`` of a
+    sub-step, interpolating ``exp(A_free h)``, into its states; returns its surface, mm."""
     n = int(p[p_at + PARAMS.order])
     states = s_at + STATE.membrane
     scratch = s_at + STATE.scratch
+    surface = 0.0
+    for i in range(n):
+        acc = 0.0
+        row = p_at + PARAMS.free_a + i * MAX_ORDER
+        for k in range(n):
+            acc += p[row + k] * state[scratch + k]
+        if fraction >= 1.0:
+            state[states + i] = acc
+        else:
+            state[states + i] = state[scratch + i] + fraction * (acc - state[scratch + i])
+    for i in range(n):
+        surface += p[p_at + PARAMS.surface_gain + i] * state[states + i]
+    return surface
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _switch_inside(
+    p: NDArray[np.float64], state: NDArray[np.float64], level: float, p_at: int, s_at: int
+) -> float:
+    """The force crossed ``level`` inside this sub-step: put the scratch states where it did
+    (interpolating linearly between the sub-step's ends), exactly onto ``C z = level`` along
+    ``B``, and return the fraction of the sub-step left."""
+    n = int(p[p_at + PARAMS.order])
+    states = s_at + STATE.membrane
+    scratch = s_at + STATE.scratch
+    force_start = _membrane_force(p, state, states, p_at)
+    force_end = _membrane_force(p, state, scratch, p_at)
+    span_force = force_end - force_start
+    reached = (level - force_start) / span_force if span_force != 0.0 else 0.0
+    reached = min(max(reached, 0.0), 1.0)
+    for i in range(n):
+        state[scratch + i] = state[states + i] + reached * (state[scratch + i] - state[states + i])
+    residual = _membrane_force(p, state, scratch, p_at) - level
+    for i in range(n):
+        state[scratch + i] -= residual * p[p_at + PARAMS.release_b + i]
+    return 1.0 - reached
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _substeps_one_sided(
+    p: NDArray[np.float64], state: NDArray[np.float64], p_at: int, s_at: int
+) -> None:
+    """The period sub-step by sub-step, with releases and re-contacts (one-sided membrane),
+    and the breakaway mount's slides."""
+    n = int(p[p_at + PARAMS.order])
+    states = s_at + STATE.membrane
+    scratch = s_at + STATE.scratch
+    breakaway = p[p_at + PARAMS.breakaway]
     for j in range(int(p[p_at + PARAMS.substeps])):
-        if state[s_at + STATE.in_contact] != 0.0:
-            load = state[s_at + STATE.loads + j]
+        slip = state[s_at + STATE.slip]
+        end = state[s_at + STATE.ends + j] - slip
+        if state[s_at + STATE.sliding] != 0.0:
+            for i in range(n):
+                state[scratch + i] = state[states + i]
+            surface = _free_substep(p, state, 1.0, p_at, s_at)
+            if end >= surface:  # still pushed: the mount slides on
+                state[s_at + STATE.slip] = slip + end - surface
+            else:  # the tube backs off the surface: the mount holds again
+                state[s_at + STATE.sliding] = 0.0
+        elif state[s_at + STATE.in_contact] != 0.0:
+            load = state[s_at + STATE.loads + j] - slip
             for i in range(n):
                 acc = p[p_at + PARAMS.substep_b + i] * load
                 row = p_at + PARAMS.substep_a + i * MAX_ORDER
@@ -314,42 +393,22 @@ def _substeps_one_sided(
                     acc += p[row + k] * state[states + k]
                 state[scratch + i] = acc
             force_end = _membrane_force(p, state, scratch, p_at)
-            if force_end >= 0.0:
+            if force_end < 0.0:  # released inside this sub-step, where the force crosses 0
+                _free_substep(p, state, _switch_inside(p, state, 0.0, p_at, s_at), p_at, s_at)
+                state[s_at + STATE.in_contact] = 0.0
+            elif breakaway > 0.0 and force_end > breakaway:  # the mount gives
+                surface = _free_substep(
+                    p, state, _switch_inside(p, state, breakaway, p_at, s_at), p_at, s_at
+                )
+                state[s_at + STATE.sliding] = 1.0
+                state[s_at + STATE.slip] = slip + max(end - surface, 0.0)
+            else:
                 for i in range(n):
                     state[states + i] = state[scratch + i]
-                continue
-            # released inside this sub-step, where the force crosses zero
-            force_start = max(_membrane_force(p, state, states, p_at), 0.0)
-            touching = force_start / (force_start - force_end)
-            for i in range(n):
-                state[scratch + i] = state[states + i] + touching * (
-                    state[scratch + i] - state[states + i]
-                )
-            residual = _membrane_force(p, state, scratch, p_at)
-            for i in range(n):
-                state[scratch + i] -= residual * p[p_at + PARAMS.release_b + i]
-            # free for the rest of the sub-step: exp(A_free (1 - touching) h), interpolated
-            for i in range(n):
-                acc = 0.0
-                row = p_at + PARAMS.free_a + i * MAX_ORDER
-                for k in range(n):
-                    acc += p[row + k] * state[scratch + k]
-                state[states + i] = state[scratch + i] + (1.0 - touching) * (
-                    acc - state[scratch + i]
-                )
-            state[s_at + STATE.in_contact] = 0.0
         else:
             for i in range(n):
-                acc = 0.0
-                row = p_at + PARAMS.free_a + i * MAX_ORDER
-                for k in range(n):
-                    acc += p[row + k] * state[states + k]
-                state[scratch + i] = acc
-            surface = 0.0
-            for i in range(n):
-                state[states + i] = state[scratch + i]
-                surface += p[p_at + PARAMS.surface_gain + i] * state[scratch + i]
-            if state[s_at + STATE.ends + j] >= surface:
+                state[scratch + i] = state[states + i]
+            if end >= _free_substep(p, state, 1.0, p_at, s_at):
                 state[s_at + STATE.in_contact] = 1.0
 
 
@@ -369,7 +428,7 @@ def contact_period(
         Where the membrane lies inside larger parameter and state vectors.
     """
     one_sided = p[p_at + PARAMS.one_sided] != 0.0
-    if one_sided and state[s_at + STATE.in_contact] == 0.0:
+    if one_sided and (state[s_at + STATE.in_contact] == 0.0 or state[s_at + STATE.sliding] != 0.0):
         _substeps_one_sided(p, state, p_at, s_at)
         return
     n = int(p[p_at + PARAMS.order])
@@ -377,6 +436,7 @@ def contact_period(
     states = s_at + STATE.membrane
     scratch = s_at + STATE.scratch
     loads = s_at + STATE.loads
+    slip = state[s_at + STATE.slip]
     for i in range(n):
         acc = 0.0
         row = p_at + PARAMS.period_a + i * MAX_ORDER
@@ -384,10 +444,13 @@ def contact_period(
             acc += p[row + k] * state[states + k]
         gains = p_at + PARAMS.load_gains + i * MAX_SUBSTEPS
         for j in range(substeps):
-            acc += p[gains + j] * state[loads + j]
+            acc += p[gains + j] * (state[loads + j] - slip)
         state[scratch + i] = acc
-    if one_sided and _membrane_force(p, state, scratch, p_at) < 0.0:
-        _substeps_one_sided(p, state, p_at, s_at)  # released during the period
-        return
+    if one_sided:
+        force = _membrane_force(p, state, scratch, p_at)
+        breakaway = p[p_at + PARAMS.breakaway]
+        if force < 0.0 or (breakaway > 0.0 and force > breakaway):
+            _substeps_one_sided(p, state, p_at, s_at)  # released, or the mount gave
+            return
     for i in range(n):
         state[states + i] = state[scratch + i]
