@@ -252,7 +252,7 @@ def reference_with_breakaway(t_end: float, t_out: np.ndarray) -> tuple[np.ndarra
         held = slip
         if mode == "contact":
 
-            def rhs(t: float, z: np.ndarray) -> np.ndarray:
+            def rhs(t: float, z: np.ndarray, held: float = held) -> np.ndarray:
                 return a @ z + b * (press_and_back(np.array([t]))[0] - held)
 
             def gives(t: float, z: np.ndarray) -> float:
@@ -278,7 +278,7 @@ def reference_with_breakaway(t_end: float, t_out: np.ndarray) -> tuple[np.ndarra
             def rhs(t: float, z: np.ndarray) -> np.ndarray:
                 return a_free @ z
 
-            def meets(t: float, z: np.ndarray) -> float:
+            def meets(t: float, z: np.ndarray, held: float = held) -> float:
                 return press_and_back(np.array([t]))[0] - held - float(gain @ z)
 
             meets.direction = 1  # type: ignore[attr-defined]
