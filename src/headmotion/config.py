@@ -1180,7 +1180,7 @@ class FaultCampaignConfig(Section):
             "gain": 1000,
             "drift": 1000,
             "stuck-noisy": 1000,
-            "noise": 200,
+            "noise": 400,
             "encoder-dropout": 0,
             "encoder-scale": 1000,
             "encoder-drift": 1000,

@@ -12,10 +12,13 @@ from headmotion.errors import UserError
 from headmotion.experiments.faults import (
     HARDWARE_MEASURE,
     NOMINAL_KINDS,
+    detection_threshold,
     draw_fault,
+    noise_threshold,
     parse_measures,
     run_campaign,
 )
+from headmotion.procedure.supervisor import variance_limit
 
 # whole campaigns: one worker, and room for a cold compile at load 10+ on 2 cores (the
 # fixtures timed out at 600 s there)
@@ -68,19 +71,19 @@ def test_rows_are_one_per_run(campaign) -> None:
 
 @pytest.fixture(scope="module")
 def full(config):
-    return run_campaign(config, 24, seed=3, measures=("second-sensor",))
+    return run_campaign(config, 24, seed=3, measures=("second-sensor", "breakaway"))
 
 
 def test_the_full_envelope_reports_the_issue_16_keys(full) -> None:
     summary = full.summary()
-    assert summary["envelope"] == "full" and summary["with"] == ["second-sensor"]
+    assert summary["envelope"] == "full" and summary["with"] == ["second-sensor", "breakaway"]
     assert summary["runs"] == 24 and summary["faults"] >= 24
     keys = {"runs", "breaches", "undetected", "max_true_force_n", "latency_ms_p50"}
     for kind, row in summary["by_kind"].items():
         assert keys | {"latency_ms_p99"} <= set(row), kind
         if row["latency_ms_p50"] is not None:  # 1 ms a sample
             assert row["latency_ms_p50"] <= row["latency_ms_p99"]
-        if HARDWARE_MEASURE.get(kind) == "second-sensor":
+        if HARDWARE_MEASURE.get(kind):
             assert row["without_measure"]["runs"] == row["runs"]
 
 
@@ -115,3 +118,33 @@ def test_counts_are_whole_samples(config) -> None:
     for kind in ("nan", "inf", "dropout"):
         fault = draw_fault(config, rng, kind, (1.0, 2.0))
         assert abs(fault.magnitude) == round(abs(fault.magnitude)) >= 1
+
+
+def test_detection_thresholds_follow_from_the_noise(config) -> None:
+    # closed form: 8 sigmas of the one-step innovation, sqrt(6) sigma, sigma = 1 mN with its
+    # 0.1 mN quantisation
+    sigma = math.sqrt(0.001**2 + 0.0001**2 / 12)
+    assert detection_threshold(config, "spike") == pytest.approx(8 * math.sqrt(6) * sigma)
+    assert detection_threshold(config, "encoder-jump") == config.supervisor.encoder_jump_mm
+    assert detection_threshold(config, "nan") == 0.0
+    noisier = config.model_copy(
+        update={"force_sensor": config.force_sensor.model_copy(update={"noise_std_n": 0.002})}
+    )
+    assert detection_threshold(noisier, "spike") > 1.9 * detection_threshold(config, "spike")
+
+
+def test_the_noise_threshold_is_seen_in_one_window_by_monte_carlo(config) -> None:
+    """The closed-form moments against 20000 simulated windows of capped squares."""
+    window = config.supervisor.variance_window_samples
+    bound = variance_limit(window, config.supervisor.variance_sigmas, 200)
+    cap = config.supervisor.innovation_repair_sigmas**2
+    rng = np.random.default_rng(0)
+    draws = rng.standard_normal((20000, window))
+
+    def seen(factor: float) -> float:
+        return float((np.minimum((factor * draws) ** 2, cap).sum(axis=1) > bound).mean())
+
+    factor = noise_threshold(config)
+    assert 1.5 < factor < 2.5
+    assert seen(factor) > 0.995  # three standard deviations above the bound: 99.87 %
+    assert seen(1.0) < 1e-3 and seen(0.9 * factor) < seen(factor)

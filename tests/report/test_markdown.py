@@ -37,27 +37,29 @@ def test_the_paper_report_holds_every_cell_in_well_formed_tables(paper_config, p
 
 
 def test_the_campaign_table_has_a_row_per_kind() -> None:
-    summary = {
-        "by_kind": {
-            "spike": {
-                "runs": 3,
-                "latency_samples": {"median": 1, "max": 2},
-                "budget_samples": 2,
-                "unobservable": 0,
-                "outcomes": {"completed": 2, "RETRACT": 1},
-                "max_true_force_n": 0.2345,
-            },
-            "stall": {
-                "runs": 1,
-                "latency_samples": {"median": None, "max": None},
-                "budget_samples": 60,
-                "unobservable": 1,
-                "outcomes": {"HOLD": 1},
-                "max_true_force_n": 0.05,
-            },
+    def row(runs, breaches, p50, outcomes, force, measure=None):
+        return {
+            "runs": runs,
+            "breaches": breaches,
+            "undetected": 0,
+            "below_threshold": 1,
+            "latency_ms_p50": p50,
+            "latency_ms_p99": p50,
+            "budget_samples": 60,
+            "outcomes": outcomes,
+            "max_true_force_n": force,
+            "measure": measure,
         }
+
+    stall = row(1, 0, None, {"HOLD": 1}, 0.05, "breakaway")
+    stall["without_measure"] = row(1, 1, None, {"HOLD": 1}, 2.0, "breakaway")
+    summary = {
+        "by_kind": {"spike": row(3, 0, 1.0, {"completed": 2, "RETRACT": 1}, 0.2345), "stall": stall}
     }
     rows = table_rows(campaign_markdown(summary), "| kind |")
-    assert len(rows) == 2 + 2 and all(len(row) == 8 for row in rows)
-    assert rows[2] == ["spike", "3", "1", "2", "2", "0", "completed 2, RETRACT 1", "0.234"]
-    assert rows[3][:4] == ["stall", "1", "-", "-"]
+    assert len(rows) == 2 + 3 and all(len(row) == 11 for row in rows)
+    assert rows[2] == [
+        "spike", "3", "0", "0", "1", "1", "1", "60", "completed 2, RETRACT 1", "0.234", "-"
+    ]  # fmt: skip
+    assert rows[3][:4] == ["stall", "1", "0", "0"] and rows[3][5] == "-"
+    assert rows[4][:3] == ["stall without breakaway", "1", "1"] and rows[4][9] == "2.000"

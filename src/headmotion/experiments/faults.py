@@ -142,6 +142,119 @@ def with_measures(config: Config, measures: tuple[str, ...]) -> Config:
     return config.model_copy(update={"safety": safety})
 
 
+def detection_threshold(config: Config, kind: str) -> float:
+    """The smallest size of a fault of ``kind`` that the supervisor's checks are designed to
+    see, from the run's noise and the checks' own parameters (never from the campaign's
+    draws); 0 where any size shows (a NaN, a dropout, a late sample) or where the
+    procedure kernel judges visibility itself (a stall, a startle).
+
+    A fault below it is within the noise or the tolerance the checks allow by design: the
+    campaign counts it ``below_threshold``, scores it by the true force like every other
+    (a breach counts whatever its size), but does not count it ``undetected``:
+
+    * ``spike``, ``force-bias``: the one-step outlier threshold, ``innovation_sigmas`` times
+      the innovation's spread ``sqrt(6) sigma`` (at least ``innovation_floor_n``), sigma the
+      run's sensor noise with its quantisation (``q^2/12``). Smaller steps are repaired or
+      accepted as noise (docs/safety.md);
+    * ``encoder-jump``: ``supervisor.encoder_jump_mm``, what the stage cannot move in one
+      period;
+    * ``stuck``: ``stuck_samples`` periods, the bit-for-bit detector's run length;
+    * ``noise``: the factor at which one whole window's sum of capped squares lies three of
+      its standard deviations above the variance test's bound (:func:`noise_threshold`);
+    * ``encoder-scale``: ``|factor - 1|`` of ``encoder_test_tolerance_mm /
+      encoder_test_mm``, what the encoder self-test resolves (in contact the force loop does
+      not use the encoder's scale);
+    * ``gain``: ``|factor - 1|`` of ``safety.gain_tolerance``, what the second channel's
+      cross-check allows (with one channel, a hardware-class kind: docs/hazards.md).
+
+    Parameters
+    ----------
+    config
+        The run's configuration (its sensor noise).
+    kind
+        A fault kind.
+
+    Returns
+    -------
+    float
+        The threshold, in the kind's unit (for the factor kinds, on ``|factor - 1|``).
+    """
+    sup = config.supervisor
+    sensor = config.force_sensor
+    sigma = math.sqrt(sensor.noise_std_n**2 + sensor.resolution_n**2 / 12.0)
+    if kind in ("spike", "force-bias"):
+        return max(sup.innovation_floor_n, sup.innovation_sigmas * sigma * math.sqrt(6.0))
+    if kind == "encoder-jump":
+        return sup.encoder_jump_mm
+    if kind == "stuck":
+        return sup.stuck_samples * config.simulation.control_period_s
+    if kind == "noise":
+        return noise_threshold(config) - 1.0
+    if kind == "encoder-scale":
+        return config.procedure.encoder_test_tolerance_mm / config.procedure.encoder_test_mm
+    if kind == "gain":
+        return config.safety.gain_tolerance
+    return 0.0
+
+
+def noise_threshold(config: Config) -> float:
+    """The noise factor the variance test sees within one whole window (99.9 %).
+
+    The test sums ``window`` squared innovations, each normalised by the self-test's
+    variance and capped at ``c = innovation_repair_sigmas^2``. For noise ``f`` times the
+    self-test's, each term is ``min(f^2 X^2, c)`` with ``X`` standard normal, whose mean and
+    variance follow in closed form from the truncated moments of ``X`` (``a = sqrt(c)/f``:
+    ``E[X^2; |X| < a] = erf(a/sqrt 2) - 2 a phi(a)``, ``E[X^4; |X| < a] = 3 erf(a/sqrt 2) -
+    2 phi(a) (a^3 + 3 a)``). The threshold is the factor where the window's mean sum is its
+    bound (:func:`~headmotion.procedure.supervisor.variance_limit`) plus three of its
+    standard deviations.
+
+    Parameters
+    ----------
+    config
+        The configuration.
+
+    Returns
+    -------
+    float
+        The factor (above 1).
+    """
+    import scipy.optimize
+    from scipy.special import erf
+
+    from headmotion.procedure.supervisor import variance_limit
+
+    sup = config.supervisor
+    window = sup.variance_window_samples
+    test = round(config.procedure.self_test_s / config.simulation.control_period_s)
+    bound = variance_limit(window, sup.variance_sigmas, test)
+    cap = sup.innovation_repair_sigmas**2
+
+    def margin(factor: float) -> float:
+        a = math.sqrt(cap) / factor
+        inside = erf(a / math.sqrt(2.0))
+        phi = math.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
+        second = inside - 2.0 * a * phi
+        fourth = 3.0 * inside - 2.0 * phi * (a**3 + 3.0 * a)
+        mean = factor**2 * second + cap * (1.0 - inside)
+        square = factor**4 * fourth + cap**2 * (1.0 - inside)
+        spread = math.sqrt(max(square - mean**2, 0.0) * window)
+        return window * mean - 3.0 * spread - bound
+
+    return float(scipy.optimize.brentq(margin, 1.0, 10.0))
+
+
+FACTOR_KINDS = ("noise", "encoder-scale", "gain")
+"""Kinds whose magnitude is a factor: their size is ``|factor - 1|``."""
+
+
+def fault_size(fault: Fault) -> float:
+    """A fault's size on the scale of :func:`detection_threshold`."""
+    if fault.kind in FACTOR_KINDS:
+        return abs(fault.magnitude - 1.0)
+    return abs(fault.magnitude)
+
+
 def envelope_motions(config: Config, duration_s: float) -> list[HeadMotion]:
     """The fixed head motions of the full envelope: the six sines and the physiological
     presets (their events somewhere in the procedure)."""
@@ -193,6 +306,7 @@ class CampaignRun:
     rise_s: float
     faults: str
     observable: bool
+    below_threshold: bool
     detected_s: float | None
     latency_samples: int | None
     budget_samples: int
@@ -211,8 +325,9 @@ class CampaignRun:
 
     @property
     def undetected(self) -> bool:
-        """The fault showed, and no alarm for it came within its budget."""
-        return self.observable and not self.detected_in_budget
+        """The fault showed, at or above its kind's :func:`detection_threshold`, and no alarm
+        for it came within its budget."""
+        return self.observable and not self.below_threshold and not self.detected_in_budget
 
 
 def kind_summary(runs: list[CampaignRun], force_limit_n: float, ts: float) -> dict[str, Any]:
@@ -238,6 +353,7 @@ def kind_summary(runs: list[CampaignRun], force_limit_n: float, ts: float) -> di
         },
         "budget_samples": runs[0].budget_samples,
         "unobservable": sum(not r.observable for r in runs),
+        "below_threshold": sum(r.below_threshold for r in runs),
         "outcomes": {name: outcomes[name] for name in OUTCOMES if outcomes[name]},
         "measure": HARDWARE_MEASURE.get(runs[0].kind),
     }
@@ -464,7 +580,9 @@ def run_campaign(
         return [
             campaign_run
             for i, result in zip(indices, results, strict=True)
-            for campaign_run in _score(config, i, seeds, phases, labels, drawn, result, strip)
+            for campaign_run in _score(
+                config, configs[i], i, seeds, phases, labels, drawn, result, strip
+            )
         ]
 
     campaign_runs = run_all(list(range(runs)), "faults")
@@ -494,6 +612,7 @@ def run_campaign(
 
 def _score(
     config: Config,
+    run_config: Config,
     i: int,
     seeds: NDArray[np.int64],
     phases: NDArray[np.float64],
@@ -524,6 +643,7 @@ def _score(
                 rise_s=fault.rise_s,
                 faults=label,
                 observable=detection.observable,
+                below_threshold=fault_size(fault) < detection_threshold(run_config, fault.kind),
                 detected_s=detection.detected_s,
                 latency_samples=detection.latency_samples,
                 budget_samples=budgets[fault.kind],

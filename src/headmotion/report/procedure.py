@@ -137,50 +137,78 @@ def campaign_figure(summary: dict[str, Any], rows: dict[str, list[Any]]) -> Figu
     return figure
 
 
+CAMPAIGN_COLUMNS = (
+    "kind",
+    "runs",
+    "breaches",
+    "undetected",
+    "below threshold",
+    "latency p50 (ms)",
+    "p99 (ms)",
+    "budget (samples)",
+    "outcomes",
+    "max true F (N)",
+    "measure",
+)
+"""The columns of the campaign's table by kind, in the terminal and in Markdown."""
+
+
+def _campaign_cells(kind: str, row: dict[str, Any]) -> list[str]:
+    def milliseconds(value: float | None) -> str:
+        return "-" if value is None else f"{value:.0f}"
+
+    outcomes = ", ".join(f"{name} {count}" for name, count in row["outcomes"].items())
+    return [
+        kind,
+        str(row["runs"]),
+        str(row["breaches"]),
+        str(row["undetected"]),
+        str(row["below_threshold"]),
+        milliseconds(row["latency_ms_p50"]),
+        milliseconds(row["latency_ms_p99"]),
+        str(row["budget_samples"]),
+        outcomes,
+        f"{row['max_true_force_n']:.3f}",
+        row.get("measure") or "-",
+    ]
+
+
 def campaign_table(summary: dict[str, Any]) -> Table:
     """The campaign summary by fault kind."""
     table = Table(
         title=(
-            f"Fault campaign: {summary['runs']} runs, mode {summary['mode']}, "
-            f"{summary['breaches']} breaches of {summary['force_limit_n']} N, "
-            f"{summary['undetected']} undetected, {summary['wall_s']:.1f} s"
+            f"Fault campaign ({summary['envelope']} envelope, with "
+            f"{', '.join(summary['with']) or 'no hardware measure'}): {summary['runs']} runs, "
+            f"mode {summary['mode']}, {summary['breaches']} breaches of "
+            f"{summary['force_limit_n']} N, {summary['undetected']} undetected, "
+            f"{summary['wall_s']:.1f} s"
         ),
         title_justify="left",
     )
-    for column in ("kind", "runs", "latency median", "max", "budget", "unobservable"):
-        table.add_column(column, justify="right" if column != "kind" else "left")
-    table.add_column("outcomes")
-    table.add_column("max true F (N)", justify="right")
+    for column in CAMPAIGN_COLUMNS:
+        table.add_column(column, justify="left" if column in ("kind", "outcomes") else "right")
     for kind, row in summary["by_kind"].items():
-        latency = row["latency_samples"]
-        outcomes = ", ".join(f"{name} {count}" for name, count in row["outcomes"].items())
-        table.add_row(
-            kind,
-            str(row["runs"]),
-            "-" if latency["median"] is None else f"{latency['median']:g}",
-            "-" if latency["max"] is None else f"{latency['max']:g}",
-            str(row["budget_samples"]),
-            str(row["unobservable"]),
-            outcomes,
-            f"{row['max_true_force_n']:.3f}",
-        )
+        table.add_row(*_campaign_cells(kind, row))
+        if "without_measure" in row:
+            table.add_row(
+                *_campaign_cells(f"{kind} without {row['measure']}", row["without_measure"])
+            )
     return table
 
 
 def campaign_markdown(summary: dict[str, Any]) -> str:
     """The campaign summary as a Markdown table (for docs/safety.md)."""
     lines = [
-        "| kind | runs | latency median (samples) | latency max | budget | unobservable | "
-        "outcomes | max true force (N) |",
-        "|---|---:|---:|---:|---:|---:|---|---:|",
+        "| " + " | ".join(CAMPAIGN_COLUMNS) + " |",
+        "|"
+        + "|".join(
+            "---" if c in ("kind", "outcomes", "measure") else "---:" for c in CAMPAIGN_COLUMNS
+        )
+        + "|",
     ]
     for kind, row in summary["by_kind"].items():
-        latency = row["latency_samples"]
-        outcomes = ", ".join(f"{name} {count}" for name, count in row["outcomes"].items())
-        median = "-" if latency["median"] is None else f"{latency['median']:g}"
-        largest = "-" if latency["max"] is None else f"{latency['max']:g}"
-        lines.append(
-            f"| {kind} | {row['runs']} | {median} | {largest} | {row['budget_samples']} | "
-            f"{row['unobservable']} | {outcomes} | {row['max_true_force_n']:.3f} |"
-        )
+        lines.append("| " + " | ".join(_campaign_cells(kind, row)) + " |")
+        if "without_measure" in row:
+            cells = _campaign_cells(f"{kind} without {row['measure']}", row["without_measure"])
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
