@@ -812,14 +812,14 @@ paragraph (or list item) starting at the text."""
 BACKTICKED_MODE = re.compile(r"`(none|force(?:\+[a-z0-9]+)*)`")
 
 
-def accepted_modes(command: str) -> list[str]:
+def accepted_modes(command: str, alias: bool = False) -> list[str]:
     """The modes ``headmotion COMMAND`` accepts, as its own refusal of an unknown one lists
-    them."""
+    them; without the alias ``best`` (``procedure.recommended_mode``) unless ``alias``."""
     code, _, err = invoke([*MODE_COMMANDS[command], "--mode", "bogus"], ROOT)
     assert code == 2, err
     allowed = re.search(r"\(allowed: ([^)]*)\)", err)
     assert allowed, err
-    return allowed.group(1).split(", ")
+    return [mode for mode in allowed.group(1).split(", ") if alias or mode != "best"]
 
 
 def paragraph(text: str, anchor: str) -> str:
@@ -843,6 +843,9 @@ def test_every_mode_command_accepts_the_cascades_modes() -> None:
         assert accepted_modes(command) in (every, compensating), command
     modes = {name for name in ("simulate", "compare") if accepted_modes(name) == every}
     assert modes == {"simulate", "compare"}  # the stage held (none) is a mode of a simulation
+    # issue 17: --mode best wherever a single mode is run; compare takes several
+    best = {name for name in MODE_COMMANDS if "best" in accepted_modes(name, alias=True)}
+    assert best == {"simulate", "procedure", "faults", "run"}
 
 
 def test_the_help_lists_the_modes_the_command_accepts() -> None:

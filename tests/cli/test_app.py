@@ -85,7 +85,7 @@ def test_simulate_help_lists_every_mode(capsys) -> None:
     code, out, _ = run(["simulate", "--help"], capsys)
     assert code == 0
     text = " ".join(out.replace("│", " ").split())
-    assert ", ".join(MODE_LABELS.values()) + "." in text
+    assert ", ".join(MODE_LABELS.values()) + ", or best (procedure.recommended_mode)." in text
 
 
 def _column(lines: list[str], index: int) -> str:

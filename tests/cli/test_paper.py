@@ -147,7 +147,7 @@ def test_simulate_prints_metrics(capsys) -> None:
         (
             ["simulate", "--mode", "pid", "--head-motion", "sine:0.1:1"],
             "--mode 'pid': unknown mode (allowed: none, force, force+dob, force+dob3, "
-            "force+dob3+lead, force+kf, force+dob3+lead+afc)",
+            "force+dob3+lead, force+kf, force+dob3+lead+afc, best)",
         ),
         (
             ["simulate", "--mode", "force", "--head-motion", "sine:0.1"],

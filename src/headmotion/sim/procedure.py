@@ -323,8 +323,14 @@ def run_procedure(
                         detections[i, DETECTION.observable] = NEVER
                 if seen:
                     detections[i, DETECTION.observable] = seen_at
-            if detections[i, DETECTION.detected] == NOT_DETECTED and alarms & int(detect_masks[i]):
-                detections[i, DETECTION.detected] = k
+            if detections[i, DETECTION.detected] == NOT_DETECTED:
+                seen_by_supervisor = alarms & int(detect_masks[i]) != 0
+                # a startle is also what the procedure's own check on the tube's motion on
+                # the membrane exists for (issue 17): ending the step is detecting it
+                ended = step_now == steps.FAILED and previous_step != steps.FAILED
+                kind = int(plant_p[slot + faults.SLOT.kind])
+                if seen_by_supervisor or (ended and kind == faults.STARTLE):
+                    detections[i, DETECTION.detected] = k
         changed, new_alarms = outcome.event(
             previous_step, previous_mode, previous_alarms, step_now, mode_now, alarms
         )
