@@ -293,6 +293,21 @@ def test_retract_gives_up_only_when_disabling_is_better(config, blocks) -> None:
     assert sup.retract_timed_out(p, s, in_contact=True)
 
 
+def test_a_retract_at_the_end_of_travel_still_touching_stops_open_loop(config, blocks) -> None:
+    """A drifting encoder: the reading has backed the reference to the end of the travel
+    (10 mm behind 0) while the force still says the membrane, which no head of the envelope
+    (2 mm) allows: the encoder is wrong, and the controlled stop backs away without it."""
+    p, s = blocks
+    sup.screen_position(p, s, 0.50, True, TS)
+    sup.retract_reference(p, s, 0.5, True)
+    assert not sup.retract_timed_out(p, s, in_contact=True)  # on its way back: keep trying
+    for _ in range(2000):  # 30 mm/s for 2 s: 10.5 mm back, pinned at the end of the travel
+        sup.retract_reference(p, s, 0.5, True)
+    assert s[S.retract_reference] == config.stage.travel_min_mm
+    assert sup.retract_timed_out(p, s, in_contact=True)
+    assert not sup.retract_timed_out(p, s, in_contact=False)  # left the membrane: done
+
+
 def test_rearm_needs_a_safe_state_and_no_trip_now(blocks) -> None:
     _, s = blocks
     assert not sup.rearm(s, 0)  # already armed

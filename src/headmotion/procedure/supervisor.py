@@ -1151,7 +1151,9 @@ def retract_timed_out(
 
     While the force is known and the tube is still on the membrane, RETRACT goes on trying
     (a stalled drive may recover): an unpowered USM holds, so disabling it against a head
-    that moves would be worse.
+    that moves would be worse. Unless the retract has reached the end of the travel by the
+    encoder while the force still says the membrane: then the encoder is wrong, and the
+    controlled stop (open loop) is the way back.
 
     Parameters
     ----------
@@ -1168,9 +1170,13 @@ def retract_timed_out(
     bool
         Whether to fall to DISABLE.
     """
-    if force_known(s, s_at) and in_contact:
-        return False
     unfinished = s[s_at + STATE.retract_reference] > s[s_at + STATE.retract_target]
+    if force_known(s, s_at) and in_contact:
+        # still on the membrane with the reading at the end of the travel: from any touch
+        # point of the head envelope a healthy retract leaves the membrane long before, so
+        # the encoder is wrong (a drift toward the device) and the stage, held by it, creeps
+        # in; only the controlled stop, open loop, backs it away
+        return not unfinished and s[s_at + STATE.retract_target] <= p[p_at + PARAMS.travel_min]
     return unfinished and s[s_at + STATE.retract_elapsed] >= p[p_at + PARAMS.retract_timeout]
 
 
