@@ -12,12 +12,14 @@ Measured:
    rate, no work and no socket, for ``--sleep-duration`` s, its lateness measured as the
    runtime measures its own; then the ratios runtime / plain sleep at p50 and p99.
 
-3. the same run with the run's log (``RunLog``: its writer thread in this process, sharing the
-   loop's GIL), measured in the same invocation, first: the loop's jitter with the helper
-   thread ("log thread in process") against the loop alone ("loop alone"), which is what the
-   process split of issue 18 (logging and telemetry in a process of their own, fed by a ring
-   in shared memory) is to give the loop. That split is not built yet: the "loop alone" row is
-   the target it would reach, measured.
+3. the same loop with the run's log and telemetry as ``headmotion run`` has them, measured in
+   the same invocation, first: "log process" is the arrangement that ships (issue 18: the
+   log, telemetry and the command channel in a writer process of their own, fed by a ring in
+   shared memory, ``headmotion.runtime.writer``); "log thread in process" is the arrangement
+   before it (``RunLog``'s writer thread, the telemetry and command threads in the loop's
+   process, sharing its GIL), kept for this comparison (``--log-in-process`` measures it, on
+   by default; ``--no-log-in-process`` skips it); "loop alone" has no log at all. Each is a
+   fresh device-sim and a run of ``--duration`` s.
 
 The run starts against a fresh device-sim up to ``--attempts`` times when the device does not
 answer the loop's first commands (``DeviceError``); failed starts are reported.
@@ -37,6 +39,13 @@ run. A failed run that coincides with a steal gap over 20 ms (one CPU's steal gr
 than 20 ms within one sampling interval) is reported as such, with the gap, and repeated; no
 other failure is excused.
 
+``--kill-replay N`` instead runs ``N`` trials of the kill-and-replay acceptance: ``headmotion
+run --hold-force`` in real time against device-sim through a recording proxy, ``kill -9`` of
+the run once 500 commands have enabled the drive, and at once the last 400 captured commands
+sent again from the run's address at 1 kHz; device-sim's watchdog event gives how long after
+the last genuine command it tripped, which must be within ``runtime.watchdog_ms`` + 10 ms
+(the replayed commands are counted ``replayed`` and do not feed it).
+
 Targets (issue: on this machine, without real-time privileges): 0 lost packets, p99 jitter
 ≤ 250 µs, overruns ≤ 0.1 % of the periods. Real-time scheduling is asked for only with
 ``--realtime``. The machine is shared: read the percentiles and the ratios, not one run's
@@ -48,6 +57,8 @@ Usage::
                                  [--port N] [--attempts 5] [--json]
     python benchmarks/runtime.py --trials 10 --kind hold-force|procedure|lockstep
                                  [--duration 60] [--realtime] [--spin] [--json]
+    python benchmarks/runtime.py --kill-replay 5 [--realtime] [--spin] [--json]
+    (and --no-log-in-process to skip the arrangement before the process split)
 """
 
 from __future__ import annotations
@@ -64,6 +75,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from typing import IO, Any
@@ -195,12 +207,18 @@ def stop(process: subprocess.Popen[bytes]) -> bytes:
     return rest or b""
 
 
+ARRANGEMENTS = ("log thread in process", "log process", "loop alone")
+
+
 def measure_runtime(
-    config: Config, port: int, duration_s: float, realtime: bool, with_log: bool = False
+    config: Config, port: int, duration_s: float, realtime: bool, arrangement: str = "loop alone"
 ) -> dict[str, Any]:
-    """``run_loop`` against the device-sim on ``port`` (with the run's log and its writer
-    thread when ``with_log``): its numbers."""
+    """``run_loop`` against the device-sim on ``port``, with the log and telemetry in the
+    ``arrangement`` of :data:`ARRANGEMENTS`: its numbers."""
     from headmotion.runtime.logs import RunLog
+    from headmotion.runtime.loop import Status
+    from headmotion.runtime.telemetry import Endpoint, RuntimeChannels
+    from headmotion.runtime.writer import WriterProcess
 
     link = UdpDevice(
         (HOST, port),
@@ -209,24 +227,53 @@ def measure_runtime(
         answer_timeout_s=config.runtime.answer_timeout_s,
     )
     runtime = config.runtime
+    anywhere = Endpoint(HOST, 0)
     with tempfile.TemporaryDirectory() as folder:
-        log = (
-            RunLog(
+        log: Any = None
+        channels: Any = None
+        writer: Any = None
+        status = None
+        requests = None
+        on_sample = None
+        if arrangement == "log thread in process":  # as headmotion run was before issue 18
+            log = RunLog(
                 folder,
                 config,
                 runtime.log_ring_samples,
                 runtime.log_flush_s,
                 runtime.log_reserve_bytes,
             )
-            if with_log
-            else None
-        )
+            from headmotion.runtime.loop import RequestSource
+
+            requests = RequestSource()
+            channels = RuntimeChannels(config, requests, anywhere, anywhere, on_command=log.event)
+            channels.start()
+            on_sample = channels.on_sample
+        elif arrangement == "log process":  # as headmotion run is
+            writer = WriterProcess(config, folder, anywhere, anywhere)
+            log, requests = writer.log, writer.requests
+            status = Status(values=writer.ring.status)
         link.open()
         try:
-            result = run_loop(link, config, MODE, True, duration_s, log=log, realtime=realtime)
+            result = run_loop(
+                link,
+                config,
+                MODE,
+                True,
+                duration_s,
+                log=log,
+                status=status,
+                requests=requests,
+                on_sample=on_sample,
+                realtime=realtime,
+            )
         finally:
             link.close()
-            if log is not None:
+            if channels is not None:
+                channels.close()
+            if writer is not None:
+                writer.close()
+            elif log is not None:
                 log.close()
     periods = result.samples + result.missed
     packets = {
@@ -339,33 +386,37 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     warm_up(config, MODE)  # the controller compiled (or loaded) before the device is opened
     serve_s = args.duration + config.runtime.end_timeout_s + DEVICE_SIM_SPARE_S
     failures: list[str] = []
-    measured: dict[bool, dict[str, Any]] = {}
-    for with_log in (True, False):  # the helper thread first, then the loop alone
+    measured: dict[str, dict[str, Any]] = {}
+    arrangements = [a for a in ARRANGEMENTS if args.log_in_process or a != ARRANGEMENTS[0]]
+    for arrangement in arrangements:  # the helper thread first, then the split, then alone
         while True:
             # a fresh device-sim each attempt: one paired with a controller that never
             # enabled the drive does not take another
             port = args.port or free_udp_port()
             try:
                 with device_sim(port, args.spin, serve_s, realtime=args.realtime) as sim:
-                    if args.flood and not with_log:
+                    loads = os.getloadavg()[0]
+                    if args.flood and arrangement == "loop alone":
                         with flood(port, args.flood, args.flood_s, 1.0) as flooded:
-                            measured[with_log] = measure_runtime(
-                                config, port, args.duration, args.realtime, with_log
+                            measured[arrangement] = measure_runtime(
+                                config, port, args.duration, args.realtime, arrangement
                             )
                     else:
-                        measured[with_log] = measure_runtime(
-                            config, port, args.duration, args.realtime, with_log
+                        measured[arrangement] = measure_runtime(
+                            config, port, args.duration, args.realtime, arrangement
                         )
+                    measured[arrangement]["load_1min"] = [loads, os.getloadavg()[0]]
+                    measured[arrangement]["device_sim"] = device_summary(sim["events"])
                 break
             except DeviceError as exc:
-                failures.append(str(exc))
+                failures.append(f"{arrangement}: {exc}")
                 if len(failures) >= args.attempts:
                     raise BenchmarkError(
                         f"the runtime did not start against device-sim in {len(failures)} "
                         f"attempt{'s' if len(failures) > 1 else ''}: " + "; ".join(failures)
                     ) from None
-    runtime = measured[False]
-    checked = targets(runtime)
+    runtime = measured["loop alone"]
+    checked = targets(measured["log process"])
     summary = device_summary(sim["events"])
     flood_report = None
     if args.flood:
@@ -392,11 +443,16 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             "failed_starts": failures,
         },
         "runtime": runtime,
-        "runtime_with_log_thread": measured[True],
+        "runtime_log_process": measured["log process"],
+        "runtime_log_thread_in_process": measured.get(ARRANGEMENTS[0]),
         "flood": flood_report,
         "plain_sleep": plain,
         "jitter_ratio_p50": ratio(runtime["jitter_us"]["p50"], plain["jitter_us"]["p50"]),
         "jitter_ratio_p99": ratio(runtime["jitter_us"]["p99"], plain["jitter_us"]["p99"]),
+        "split_over_thread_p99": ratio(
+            measured["log process"]["jitter_us"]["p99"],
+            (measured.get(ARRANGEMENTS[0]) or {}).get("jitter_us", {}).get("p99", math.nan),
+        ),
         "targets": checked,
         "targets_passed": all(target["passed"] for target in checked.values()),
         "seconds": time.monotonic() - began,
@@ -428,20 +484,22 @@ def print_report(results: dict[str, Any]) -> None:
 
     print("Period jitter: how late the loop woke for its deadline, |wake - deadline| (µs)")
     print(f"  {'':<30} {'p50':>9} {'p99':>9} {'max':>10}")
-    jitter_row(
-        f"runtime, {results['duration_s']:g} s",
-        runtime["jitter_us"],
-        f"overruns {runtime['overruns']} of {runtime['periods']} periods "
-        f"({runtime['overrun_percent']:.3f} %)",
-    )
-    logged = results["runtime_with_log_thread"]
-    jitter_row(
-        "runtime + log thread in process",
-        logged["jitter_us"],
-        f"overruns {logged['overruns']} of {logged['periods']} periods "
-        f"({logged['overrun_percent']:.3f} %), missed {logged['missed']}, "
-        f"lost {logged['packets']['lost']}",
-    )
+    rows = [
+        ("runtime + log thread in process", results["runtime_log_thread_in_process"]),
+        ("runtime + log process (ships)", results["runtime_log_process"]),
+        (f"runtime alone, {results['duration_s']:g} s", runtime),
+    ]
+    for label, measured in rows:
+        if measured is None:
+            continue
+        jitter_row(
+            label,
+            measured["jitter_us"],
+            f"overruns {measured['overruns']} of {measured['periods']} periods "
+            f"({measured['overrun_percent']:.3f} %), missed {measured['missed']}, "
+            f"lost {measured['packets']['lost']}, load {measured['load_1min'][0]:.1f}, "
+            f"{measured['final_state']}",
+        )
     jitter_row(
         f"plain time.sleep, {results['sleep_duration_s']:g} s",
         plain["jitter_us"],
@@ -456,9 +514,11 @@ def print_report(results: dict[str, Any]) -> None:
         f"  {'ratio runtime / plain sleep':<30} {times(results['jitter_ratio_p50']):>9} "
         f"{times(results['jitter_ratio_p99']):>9}"
     )
+    split = results.get("split_over_thread_p99")
     print(
-        "  (the first row is the loop alone, what the process split is to give it; the log "
-        "thread row is the loop as it ships, with its writer thread in the same process)"
+        "  (log thread in process: the arrangement before issue 18; log process: as headmotion "
+        "run ships; alone: no log, no telemetry)"
+        + (f"; p99 log process / log thread {split:.2f}" if split is not None else "")
     )
     print()
     packets = runtime["packets"]
@@ -481,7 +541,7 @@ def print_report(results: dict[str, Any]) -> None:
     verdict = "held the force" if runtime["success"] else "did not hold the force"
     print(f"Procedure: {verdict}; final state {runtime['final_state']} ({runtime['reason']})")
     print()
-    print("Targets (issue: this machine, no real-time privileges)")
+    print("Targets (issue: this machine; the loop with its log process, as it ships)")
     labels = {
         "lost_packets": ("lost packets", "{:d}", "= {:d}"),
         "jitter_p99_us": ("p99 period jitter (µs)", "{:.1f}", "≤ {:g}"),
@@ -705,6 +765,151 @@ def print_trials(results: dict[str, Any]) -> None:
     )
 
 
+class ForwardingProxy:
+    """runtime <-> device-sim on loopback, in a thread; records every COMMAND it forwards."""
+
+    def __init__(self, device_port: int) -> None:
+        self.runtime_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.runtime_side.bind((HOST, 0))
+        self.device_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.device_side.bind((HOST, 0))
+        self.device_side.connect((HOST, device_port))
+        self.port = int(self.runtime_side.getsockname()[1])
+        self.runtime: tuple[str, int] | None = None
+        self.commands: list[bytes] = []
+        self.enabled = 0  # commands with the drive enabled
+        self.forwarding = True
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from headmotion.runtime import protocol as wire
+
+        flags_at = wire.HEADER_SIZE + wire.COMMAND_AT.flags
+        sockets = [self.runtime_side, self.device_side]
+        while not self._stop:
+            ready, _, _ = select.select(sockets, [], [], 0.05)
+            for sock in ready:
+                try:
+                    data, sender = sock.recvfrom(256)
+                except OSError:
+                    continue
+                if not self.forwarding:
+                    continue
+                if sock is self.runtime_side:
+                    self.runtime = sender
+                    if data[3] == wire.COMMAND:
+                        self.commands.append(data)
+                        self.enabled += data[flags_at] & wire.ENABLE != 0
+                    with contextlib.suppress(OSError):
+                        self.device_side.send(data)
+                elif self.runtime is not None:
+                    with contextlib.suppress(OSError):
+                        self.runtime_side.sendto(data, self.runtime)
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join()
+        self.runtime_side.close()
+        self.device_side.close()
+
+
+def kill_and_replay(args: argparse.Namespace) -> dict[str, Any]:
+    """``args.kill_replay`` trials of issue 18's acceptance: ``headmotion run --hold-force`` in
+    real time against device-sim through a recording proxy; once 500 commands have enabled
+    the drive, ``kill -9`` of the run, and at once the last 400 captured commands are sent
+    again from the run's address, one a millisecond. device-sim's own watchdog event says how
+    long after the last genuine command it tripped (the retract starts at the trip): the
+    target is ``runtime.watchdog_ms`` + 10 ms."""
+    config = load_config()
+    limit_ms = config.runtime.watchdog_ms + 10.0
+    rows: list[dict[str, Any]] = []
+    began = time.monotonic()
+    attempts = 0
+    while len(rows) < args.kill_replay and attempts < 3 * args.kill_replay:
+        attempts += 1
+        port = free_udp_port()
+        load = os.getloadavg()[0]
+        replayed_sent = 0
+        with device_sim(port, args.spin, 600.0, realtime=args.realtime) as sim:
+            proxy = ForwardingProxy(port)
+            command = [sys.executable, "-m", "headmotion", "run", "--device"]
+            command += [f"udp://{HOST}:{proxy.port}", "--hold-force", "--duration", "60"]
+            command += ["--json", "--no-telemetry", "--no-commands"]
+            command += ["--realtime"] if args.realtime else ["--no-realtime"]
+            run = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            try:
+                give_up = time.monotonic() + STARTUP_TIMEOUT_S
+                while proxy.enabled < 500 and run.poll() is None and time.monotonic() < give_up:
+                    time.sleep(0.005)
+                if run.poll() is not None or proxy.enabled < 500:
+                    continue  # it did not get to drive the stage (a warm-up refused): again
+                os.kill(run.pid, signal.SIGKILL)
+                proxy.forwarding = False  # what the dead run's socket would get is nothing
+                capture = proxy.commands[-400:]
+                start = time.monotonic_ns()
+                for k, packet in enumerate(capture):
+                    delay = start + k * 1_000_000 - time.monotonic_ns()
+                    if delay > 0:
+                        time.sleep(delay * 1e-9)
+                    proxy.device_side.send(packet)
+                    replayed_sent += 1
+                run.wait(timeout=STOP_TIMEOUT_S)
+                time.sleep(1.0)  # the retract runs on the rig's clock meanwhile
+            finally:
+                if run.poll() is None:
+                    run.kill()
+                    run.wait()
+                proxy.close()
+        events = sim["events"]
+        trips = [e for e in events if e.get("event") == "watchdog"]
+        ends = [e for e in events if e.get("event") == "retracted"]
+        summary = device_summary(events) or {}
+        if not trips:
+            continue
+        trip = trips[0]
+        rows.append(
+            {
+                "trial": len(rows) + 1,
+                "since_command_ms": trip["since_command_ms"],
+                "limit_ms": limit_ms,
+                "passed": trip["since_command_ms"] <= limit_ms,
+                "replayed_sent": replayed_sent,
+                "device_replayed": summary.get("packets", {}).get("replayed"),
+                "retract": ends[0]["reason"] if ends else None,
+                "load_1min": load,
+            }
+        )
+    return {
+        "trials": rows,
+        "attempts": attempts,
+        "limit_ms": limit_ms,
+        "passed": sum(1 for row in rows if row["passed"]),
+        "realtime": args.realtime,
+        "seconds": time.monotonic() - began,
+    }
+
+
+def print_kill_replay(results: dict[str, Any]) -> None:
+    """The kill-and-replay table."""
+    print(
+        f"kill -9 of run --hold-force, then 400 captured commands replayed at 1 kHz "
+        f"(target: trip within {results['limit_ms']:g} ms of the last genuine command)"
+    )
+    print(f"  {'trial':>5} {'trip ms':>8} {'sent':>5} {'replayed':>8} {'retract':>9} {'load':>5}")
+    for row in results["trials"]:
+        print(
+            f"  {row['trial']:>5} {row['since_command_ms']:8.2f} {row['replayed_sent']:>5} "
+            f"{row['device_replayed']!s:>8} {row['retract']!s:>9} {row['load_1min']:5.2f}"
+            + ("" if row["passed"] else "  FAIL")
+        )
+    print(
+        f"  passed {results['passed']} of {len(results['trials'])} "
+        f"({results['attempts']} attempts); {results['seconds']:.0f} s"
+    )
+
+
 def positive(text: str) -> float:
     """A positive finite number of seconds."""
     value = float(text)
@@ -743,6 +948,13 @@ def main(argv: list[str] | None = None) -> int:
         help="start the run against a fresh device-sim up to this many times when the device "
         "does not answer the first commands (default 5; failed starts are reported)",
     )
+    parser.add_argument(
+        "--log-in-process",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also measure the arrangement before issue 18, the log's writer thread and the "
+        "telemetry threads in the loop's process (default on)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
     parser.add_argument(
         "--flood", type=float, default=0.0, help="stranger datagrams a second during the run"
@@ -750,6 +962,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--flood-s", type=positive, default=5.0, help="how long the flood lasts")
     parser.add_argument(
         "--trials", type=int, default=0, help="run the acceptance loop of this many runs instead"
+    )
+    parser.add_argument(
+        "--kill-replay",
+        type=int,
+        default=0,
+        help="run this many kill -9 + replay trials instead (the watchdog's trip time)",
     )
     parser.add_argument(
         "--kind",
@@ -762,7 +980,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--attempts: at least 1")
     # a SIGTERM unwinds like Ctrl-C, so device-sim is stopped on the way out
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
-    run, report = (trials, print_trials) if args.trials > 0 else (measure, print_report)
+    if args.kill_replay > 0:
+        run, report = kill_and_replay, print_kill_replay
+    elif args.trials > 0:
+        run, report = trials, print_trials
+    else:
+        run, report = measure, print_report
     try:
         if args.json:
             # keep stdout for the JSON object alone, whatever the libraries print

@@ -196,7 +196,7 @@ def test_failed_while_armed_ends_alike_in_the_simulator_and_the_runtime(config, 
         np.nan_to_num(force),
         np.isfinite(force).astype(float),
         result.column("cutter_mm"),
-        lead=loop.SYNC_SAMPLES,
+        lead=loop.WarmUpRule.from_config(config).window,
     )
     monkeypatch.setattr(loop, "ControllerArrays", FailedWhileArmed)
     run = loop.run_loop(device, config, Mode.FORCE_DOB, False, None, realtime=False)

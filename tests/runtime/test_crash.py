@@ -110,10 +110,16 @@ def test_kill_9_with_the_tube_in_contact(device_sim, tmp_path: Path) -> None:
     assert after[: len(before)] == before and len(before) >= 3
     run, _, flushes = read_events(log)
     assert run["config_sha256"] and json.loads(run["versions"])["headmotion"]
-    # the time series is torn (no footer), and recovery reads at least up to the last flush
+    # the writer process outlived the loop's: it closed the time series whole, with every
+    # row the ring held (at least up to the last flush before the kill), and said so
+    closed_by = time.monotonic() + WAIT_S
+    while time.monotonic() < closed_by and not read_samples(log / "timeseries.mcap").complete:
+        time.sleep(0.05)
     recovered = read_samples(log / "timeseries.mcap")
-    assert not recovered.complete
+    assert recovered.complete
     assert flushes and len(recovered.rows) >= flushes[-1][0] > 0
+    _, events, _ = read_events(log)
+    assert [event[2] for event in events if event[1] == "run"][-1] == "lost"
     out = tmp_path / "recovered.mcap"
     done = subprocess.run(
         [
@@ -133,7 +139,7 @@ def test_kill_9_with_the_tube_in_contact(device_sim, tmp_path: Path) -> None:
         timeout=START_S,
     )
     report = json.loads(done.stdout)
-    assert report["samples"] == len(recovered.rows) and not report["complete"]
+    assert report["samples"] == len(recovered.rows) and report["complete"]
     again = read_samples(out)
     assert again.complete and len(again.rows) == len(recovered.rows)
 

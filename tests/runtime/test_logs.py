@@ -27,7 +27,7 @@ from headmotion.control.cascade import Mode
 from headmotion.plant.head import parse_head_motion
 from headmotion.runtime.devicesim import ReplayDevice, SimDevice
 from headmotion.runtime.logs import N_ROW, ROW, RunLog, read_events, read_samples
-from headmotion.runtime.loop import SYNC_SAMPLES, run_loop
+from headmotion.runtime.loop import WarmUpRule, run_loop
 
 READER = Path(__file__).parent / "mcap_reader"
 WAIT_S = 60.0
@@ -124,7 +124,13 @@ def test_missed_rows_keep_their_own_seq_and_time_and_the_run_end_has_its_time(
     n = 400
     force = np.random.default_rng(1).normal(0.0, 1e-3, n)  # a live sensor at rest, then silence
     device = ReplayDevice(
-        ts, np.arange(n) * ts, np.zeros(n), force, np.ones(n), np.zeros(n), lead=SYNC_SAMPLES
+        ts,
+        np.arange(n) * ts,
+        np.zeros(n),
+        force,
+        np.ones(n),
+        np.zeros(n),
+        lead=WarmUpRule.from_config(config).window,
     )
     result = run_loop(device, config, Mode.FORCE_DOB, False, None, log=log, realtime=False)
     log.event(result.end_t_s, "run", "end")
@@ -149,25 +155,25 @@ WRITER = """
 import sys, time, os
 import numpy as np
 from headmotion.config import load_config
-from headmotion.runtime.logs import N_ROW, ROW, RunLog
+from headmotion.runtime.logs import N_ROW, ROW
+from headmotion.runtime.writer import WriterProcess
 
 config = load_config()
-runtime = config.runtime
-log = RunLog(sys.argv[1], config, runtime.log_ring_samples, runtime.log_flush_s,
-             runtime.log_reserve_bytes)
+writer = WriterProcess(config, sys.argv[1])  # the log in a process of its own, as run has it
+ring = writer.log
 progress = os.open(sys.argv[2], os.O_RDWR | os.O_CREAT)
 row = np.zeros(N_ROW)
 period = config.simulation.control_period_s
 start = time.monotonic()
 for k in range(10**7):
-    # a sample per period on the writer's own sample clock, and an alarm storm: an event
+    # a sample per period on the producer's own sample clock, and an alarm storm: an event
     # every sample, with a burst of 50 every 100
     row[ROW.seq], row[ROW.t_s], row[ROW.force_n] = k, k * period, float("nan") if k % 7 else 0.0
-    log.record(row)
-    log.event(k * period, "alarm", "", "force-missing")
+    ring.record(row)
+    ring.event(k * period, "alarm", "", "force-missing")
     if k % 100 == 0:
         for _ in range(50):
-            log.event(k * period, "alarm", "", "storm")
+            ring.event(k * period, "alarm", "", "storm")
     os.pwrite(progress, k.to_bytes(8, "little"), 0)  # the page cache survives a kill -9
     delay = start + (k + 1) * period - time.monotonic()
     if delay > 0:
@@ -176,14 +182,15 @@ for k in range(10**7):
 
 
 def test_a_kill_9_under_an_alarm_storm_loses_at_most_200_ms(tmp_path: Path) -> None:
-    """10 trials: a process logs a sample per period and an alarm storm (over 1 000 events a
-    second) through RunLog, and is killed at a random time; ``log recover`` then returns
-    every sample up to at most 200 periods (200 ms of its sample clock) before the last one
-    it recorded, and the SQLite log passes its integrity check. The loss is judged in the
-    writer's own sample clock, so it holds however loaded the host: a host that slows the
-    process slows its samples too."""
+    """10 trials: a process logs a sample per period and an alarm storm (1 500 events a
+    second of its sample clock) through the ring to its writer process, as ``run``'s loop
+    does, and is killed with SIGKILL at a random time; the writer outlives it and closes the
+    log, and ``log recover`` returns every sample up to at most 200 periods (200 ms of its
+    sample clock) before the last it recorded (in practice all of them), and the SQLite log
+    passes its integrity check. The loss is judged in the producer's own sample clock, so it
+    holds however loaded the host: a host that slows the process slows its samples too."""
     rng = np.random.default_rng(18)
-    script = tmp_path / "writer.py"
+    script = tmp_path / "producer.py"
     script.write_text(WRITER)
     config = load_config()
     limit = round(0.2 / config.simulation.control_period_s)
@@ -210,6 +217,10 @@ def test_a_kill_9_under_an_alarm_storm_loses_at_most_200_ms(tmp_path: Path) -> N
                 child.kill()
                 child.wait()
         last = int.from_bytes(progress.read_bytes(), "little")
+        # the writer notices its parent has gone, takes what the ring held, closes the log
+        closed_by = time.monotonic() + WAIT_S
+        while time.monotonic() < closed_by and not read_samples(log / "timeseries.mcap").complete:
+            time.sleep(0.05)
         done = subprocess.run(
             [sys.executable, "-m", "headmotion", "log", "recover", str(log), "--json"],
             capture_output=True,
@@ -220,9 +231,13 @@ def test_a_kill_9_under_an_alarm_storm_loses_at_most_200_ms(tmp_path: Path) -> N
         report = json.loads(done.stdout)
         recovered = read_samples(log / "timeseries.mcap")
         seqs = recovered.rows[:, ROW.seq]
-        assert report["samples"] == len(seqs) and report["chunks"] >= 1
+        assert recovered.complete and report["samples"] == len(seqs) and report["chunks"] >= 1
         assert np.array_equal(seqs, np.arange(len(seqs))), "a gap in the recovered samples"
         assert len(seqs) - 1 >= last - limit, (trial, last, len(seqs))
+        _, events, _ = read_events(log)
+        assert [e[2] for e in events if e[1] == "run"][-1] == "lost"
+        storm = sum(1 for e in events if e[1] == "alarm")
+        assert storm >= 1.5 * (len(seqs) - 100), (storm, len(seqs))  # none dropped
         with sqlite3.connect(log / "events.sqlite") as db:
             assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         forces = recovered.rows[:, ROW.force_n]

@@ -19,7 +19,7 @@ from headmotion.plant.head import parse_head_motion
 from headmotion.procedure import supervisor as sup
 from headmotion.runtime.devicesim import ReplayDevice, SimDevice
 from headmotion.runtime.logs import ROW, RunLog, read_events, read_samples, reserved_events
-from headmotion.runtime.loop import SYNC_SAMPLES, RequestSource, run_loop
+from headmotion.runtime.loop import RequestSource, WarmUpRule, run_loop
 from headmotion.sim.procedure import simulate_procedure
 
 
@@ -124,7 +124,15 @@ def test_a_device_that_falls_silent_is_lost_within_the_missing_budget() -> None:
     n = 400
     t = np.arange(n) * ts
     force = np.random.default_rng(1).normal(0.0, 1e-3, n)  # a live sensor at rest
-    device = ReplayDevice(ts, t, np.zeros(n), force, np.ones(n), np.zeros(n), lead=SYNC_SAMPLES)
+    device = ReplayDevice(
+        ts,
+        t,
+        np.zeros(n),
+        force,
+        np.ones(n),
+        np.zeros(n),
+        lead=WarmUpRule.from_config(config).window,
+    )
     modes: list[float] = []
     result = run_loop(
         device,
@@ -184,3 +192,19 @@ def test_the_real_time_schedule_accounts_for_every_period() -> None:
     assert 0 <= result.overruns <= result.samples
     assert 0.0 < result.compute_us["p50"] <= result.compute_us["p99"] <= result.compute_us["max"]
     assert result.realtime.scheduler == "not requested"
+
+
+def test_a_hold_longer_than_the_procedures_limit_is_judged_held() -> None:
+    """``run --hold-force --duration D`` with D beyond ``procedure.timeout_s``: a hold that
+    lasted the duration is held, not a procedure "not finished within procedure.timeout_s"
+    (the whole-run limit of a hold is its duration; the steps before it keep theirs)."""
+    from headmotion.config import with_overrides
+    from headmotion.procedure import steps
+
+    config = with_overrides(load_config(), {"procedure": {"timeout_s": 4.0}})
+    device = SimDevice(config, parse_head_motion(config.procedure.head_motion))
+    duration_s = 6.0
+    result = run_loop(device, config, Mode.FORCE_DOB, True, duration_s, lockstep=True)
+    assert result.reason != steps.REASONS[steps.REASON_TIMEOUT]
+    assert result.success and result.reason == "held the contact force to the end"
+    assert result.end_t_s >= duration_s  # it held to the end of the duration, past 4 s

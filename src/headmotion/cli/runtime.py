@@ -230,9 +230,9 @@ def run(
     with working("loading the runtime…"):
         from headmotion.procedure.controller import check_procedure_config, controller_sample
         from headmotion.runtime.device import UdpDevice, parse_device_url
-        from headmotion.runtime.logs import RunLog
-        from headmotion.runtime.loop import RequestSource, Status, run_loop, warm_up
-        from headmotion.runtime.telemetry import RuntimeChannels, channel_endpoints
+        from headmotion.runtime.loop import Status, run_loop, warm_up
+        from headmotion.runtime.telemetry import channel_endpoints
+        from headmotion.runtime.writer import WriterProcess
 
     if procedure == hold_force:
         raise UserError("run: give exactly one of --procedure and --hold-force")
@@ -245,48 +245,39 @@ def run(
     publish, serve, defaults = channel_endpoints(telemetry, commands, no_telemetry, no_commands)
     settings = load_config(preset=preset, path=config)
     check_procedure_config(settings)
-    runtime = settings.runtime
-    run_log = (
-        RunLog(
-            log, settings, runtime.log_ring_samples, runtime.log_flush_s, runtime.log_reserve_bytes
+    # the log, telemetry, the command channel and the status line run in a process of their
+    # own, fed by a ring in shared memory: the loop's process keeps only the loop
+    with working("starting the log writer…"):
+        writer = WriterProcess(
+            settings,
+            log,
+            publish,
+            serve,
+            defaults,
+            status_line=not json_output and stderr.is_terminal,
         )
-        if log is not None
-        else None
-    )
-    requests = RequestSource()
-    status = Status()
+    run_log = writer.log
+    status = Status(values=writer.ring.status)
     try:
         link = UdpDevice(
             address,
             settings.simulation.control_period_s,
             bind,
             key,
-            runtime.answer_timeout_s,
+            settings.runtime.answer_timeout_s,
             lockstep=lockstep,
         )
         link.open()  # first, so that an absent device is one line at once
         with compiling([controller_sample], "controller", "preparing the controller"):
             warm_up(settings, selected)
-        if run_log is not None:
-            run_log.event(
-                0.0,
-                "run",
-                "start",
-                "",
-                json.dumps({"device": device, "mode": selected.label, "hold_force": hold_force}),
-            )
-        channels = RuntimeChannels(
-            settings,
-            requests,
-            publish,
-            serve,
-            defaults,
-            run_log.event if run_log is not None else None,
+        run_log.event(
+            0.0,
+            "run",
+            "start",
+            "",
+            json.dumps({"device": device, "mode": selected.label, "hold_force": hold_force}),
         )
-        _announce_channels(channels, run_log)
-        watcher = _StatusLine(status, settings, json_output)
-        channels.start()
-        watcher.start()
+        _announce_channels(writer.channels, writer.fell_back)
         stopping = _StopOnSignal()
         try:
             result = run_loop(
@@ -297,23 +288,19 @@ def run(
                 seconds,
                 run_log,
                 status,
-                requests,
-                on_sample=channels.on_sample,
+                writer.requests,
                 realtime=realtime,
                 lockstep=lockstep,
                 stop=stopping.requested.is_set,
             )
         finally:
             stopping.restore()
-            watcher.stop()
-            channels.close()
             link.close()
     finally:
-        if run_log is not None:
-            # the last sample's time on the device's clock (the status's, if the run raised)
-            end_t_s = result.end_t_s if "result" in locals() else float(status.values[6])
-            run_log.event(end_t_s, "run", "end")
-            run_log.close()
+        # the last sample's time on the device's clock (the status's, if the run raised)
+        end_t_s = result.end_t_s if "result" in locals() else float(status.values[6])
+        run_log.event(end_t_s, "run", "end")
+        writer.close()
     summary = result.summary()
     if json_output:
         typer.echo(json.dumps(summary))
@@ -347,10 +334,10 @@ def run(
         console.print(f"Logged to {log} (headmotion log summary {log}).")
 
 
-def _announce_channels(channels: Any, run_log: Any) -> None:
-    """Say on stderr, and in the run log, where the telemetry and the command channel are."""
-    where = channels.describe()
-    for option in channels.fell_back:
+def _announce_channels(where: dict[str, Any], fell_back: list[str]) -> None:
+    """Say on stderr where the telemetry and the command channel are (the writer process
+    logs it)."""
+    for option in fell_back:
         stderr.print(f"[yellow]warning:[/yellow] the default {option} port is taken: another port")
     parts = []
     if where["telemetry"] is not None:
@@ -358,8 +345,6 @@ def _announce_channels(channels: Any, run_log: Any) -> None:
     if where["commands"] is not None:
         parts.append(f"commands (RETRACT, HOLD, REARM) on {where['commands']}")
     stderr.print("; ".join(parts) if parts else "no telemetry, no command channel")
-    if run_log is not None:
-        run_log.event(0.0, "run", "channels", "", json.dumps(where))
 
 
 class _StopOnSignal:
@@ -382,45 +367,6 @@ class _StopOnSignal:
     def restore(self) -> None:
         for number, handler in self._previous.items():
             signal.signal(number, handler)
-
-
-class _StatusLine:
-    """A one-line status on stderr, refreshed from the loop's values by its own thread."""
-
-    def __init__(self, status: Any, settings: Any, quiet: bool) -> None:
-        self.status = status
-        self.interval = settings.runtime.status_interval_s
-        self.quiet = quiet or not stderr.is_terminal
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def start(self) -> None:
-        if not self.quiet:
-            self._thread.start()
-
-    def _run(self) -> None:
-        from rich.live import Live
-        from rich.text import Text
-
-        from headmotion.procedure import steps
-        from headmotion.procedure import supervisor as sup
-
-        with Live(console=stderr, refresh_per_second=1.0 / self.interval, transient=True) as live:
-            while not self._stop.wait(self.interval):
-                values = self.status.values
-                state = steps.STATE_NAMES[int(values[1])]
-                mode = sup.MODE_NAMES[int(values[2])]
-                live.update(
-                    Text(
-                        f"{int(values[0])} samples | {state} | {mode} | F {values[3]:.4f} N | "
-                        f"worst lateness {values[4]:.0f} µs | lost {int(values[5])}"
-                    )
-                )
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join()
 
 
 LogPath = Annotated[

@@ -20,9 +20,13 @@ A run's log directory holds:
     Space allocated at the start. When the disk is full, the time series stops, an alarm is
     raised, and the safety events go on into this file in fixed 256-byte slots.
 
-The loop never blocks on the log. It copies each sample into a preallocated ring
-(:meth:`RunLog.record`), and pushes events to a bounded queue without waiting
-(:meth:`RunLog.event`); a writer thread drains both.
+The loop never blocks on the log. In ``headmotion run`` the log is written by a process of
+its own (:mod:`headmotion.runtime.writer`), which takes the samples and events from a ring in
+shared memory (:mod:`headmotion.runtime.ring`) and hands them to a :class:`RunLog` there. A
+:class:`RunLog` copies each sample into a preallocated ring (:meth:`RunLog.record`), and pushes
+events to a bounded queue without waiting (:meth:`RunLog.event`); a writer thread drains both.
+Used in the loop's own process (as ``benchmarks/runtime.py --log-in-process`` does, to compare),
+that thread shares the loop's interpreter lock.
 """
 
 from __future__ import annotations
@@ -265,9 +269,16 @@ class RunLog:
         self.head += 1
 
     def event(
-        self, t_s: float, kind: str, state: str = "", alarm: str = "", detail: str = ""
+        self,
+        t_s: float,
+        kind: str,
+        state: str = "",
+        alarm: str = "",
+        detail: str = "",
+        wall_time: float | None = None,
     ) -> None:
-        """Queue an event for its own commit; counted and dropped if the queue is full.
+        """Queue an event for the next flush's commit; counted and dropped if the queue is
+        full.
 
         Parameters
         ----------
@@ -277,9 +288,12 @@ class RunLog:
             ``state``, ``alarm``, ``device``, ...
         state, alarm, detail
             What happened.
+        wall_time
+            When it happened (``time.time()``); default now.
         """
+        stamp = time.time() if wall_time is None else wall_time
         try:
-            self._events.put_nowait((t_s, time.time(), kind, state, alarm, detail))
+            self._events.put_nowait((t_s, stamp, kind, state, alarm, detail))
         except queue.Full:
             self.dropped_events += 1
 

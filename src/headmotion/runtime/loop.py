@@ -50,14 +50,132 @@ from headmotion.procedure.controller import ControllerArrays
 from headmotion.runtime import protocol as wire
 from headmotion.runtime.device import Device, DeviceError
 from headmotion.runtime.logs import N_ROW, ROW, RunLog
+from headmotion.runtime.ring import LoopRequests, SharedRing
 
 FIELD = wire.FIELD
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 SYNC_SAMPLES = 50
-"""Exchanges with the drive off before the controller starts, half of the last of them on time
-(50 ms at 1 kHz, more while the host or the device is late; at most
-``runtime.answer_timeout_s``)."""
+"""The warm-up of the runtime before issue 18 (50 exchanges): kept for
+``benchmarks/fingerprints.py``, whose recorded prefix was cut by it. The warm-up now is
+:class:`WarmUpRule`'s."""
+
+
+@dataclass
+class WarmUpRule:
+    """When the supervisor's timing checks may be armed: after a warm-up the supervisor itself
+    would have passed.
+
+    The warm-up exchanges samples on the schedule with the drive off, each run through a
+    scratch copy of the controller. The supervisor trips ``timing-lost`` on
+    ``supervisor.max_overruns`` overruns within ``supervisor.overrun_window_s`` (an answer that
+    misses its period is one: the next sample comes two periods after the last), and makes the
+    readings unknown after ``supervisor.max_missing_samples`` missing in a row. So the
+    controller starts once the last ``window`` exchanges (the supervisor's window, in periods)
+    hold fewer than ``max_overruns`` unanswered ones, and the last ``in_a_row`` (one more than
+    the missing samples allowed) were all answered: the supervisor's own checks, applied to the
+    warm-up, would not have tripped, and the controller's first sample follows on-time ones.
+    A host that cannot do so within ``limit`` exchanges (the window and then
+    ``runtime.answer_timeout_s`` more) is reported as not keeping time, with its best window.
+    """
+
+    window: int
+    max_unanswered: int
+    in_a_row: int
+    limit: int
+
+    @classmethod
+    def from_config(cls, config: Config) -> WarmUpRule:
+        """The rule for ``config``'s supervisor and control period.
+
+        Parameters
+        ----------
+        config
+            The configuration.
+
+        Returns
+        -------
+        WarmUpRule
+            The window, the unanswered exchanges it may hold, the on-time run, the limit.
+        """
+        ts = config.simulation.control_period_s
+        supervisor = config.supervisor
+        window = max(1, round(supervisor.overrun_window_s / ts))
+        return cls(
+            window=window,
+            max_unanswered=supervisor.max_overruns - 1,
+            in_a_row=supervisor.max_missing_samples + 1,
+            limit=window + round(config.runtime.answer_timeout_s / ts),
+        )
+
+
+class WarmUp:
+    """The state of one warm-up under a :class:`WarmUpRule` (no clock: one call per exchange).
+
+    Parameters
+    ----------
+    rule
+        The rule.
+    """
+
+    def __init__(self, rule: WarmUpRule) -> None:
+        self.rule = rule
+        self.answered = np.zeros(rule.window, dtype=np.bool_)
+        self.exchanges = 0
+        self.unanswered = 0  # in the last window
+        self.run = 0  # answered in a row, last
+        self.best = rule.window  # fewest unanswered in a whole window so far
+
+    def observe(self, answered: bool) -> bool:
+        """Count one exchange; returns whether the timing checks may now be armed.
+
+        Parameters
+        ----------
+        answered
+            Whether its sample came in time.
+
+        Returns
+        -------
+        bool
+            True once the rule holds.
+        """
+        rule = self.rule
+        slot = self.exchanges % rule.window
+        if self.exchanges >= rule.window:
+            self.unanswered -= int(not self.answered[slot])
+        self.answered[slot] = answered
+        self.unanswered += int(not answered)
+        self.exchanges += 1
+        self.run = self.run + 1 if answered else 0
+        if self.exchanges >= rule.window:
+            self.best = min(self.best, self.unanswered)
+            return self.unanswered <= rule.max_unanswered and self.run >= rule.in_a_row
+        return False
+
+    @property
+    def exhausted(self) -> bool:
+        """Whether the warm-up has used all the exchanges it may."""
+        return self.exchanges >= self.rule.limit
+
+    def failure(self) -> str:
+        """Why the warm-up gave up, in one line.
+
+        Returns
+        -------
+        str
+            The best window seen and what the supervisor allows.
+        """
+        rule = self.rule
+        if self.exchanges < rule.window:
+            return (
+                f"the host did not keep time: {self.exchanges} exchanges made, fewer than the "
+                f"{rule.window} of the supervisor's overrun window"
+            )
+        return (
+            f"the host did not keep time: in the best window of {rule.window} exchanges, "
+            f"{self.best} were not answered in their period (the supervisor trips on "
+            f"{rule.max_unanswered + 1} in its window)"
+        )
 
 
 @dataclass
@@ -166,7 +284,15 @@ class RunResult:
             "jitter_us": timed(self.jitter_us),
             "packets": {
                 key: self.packets[key]
-                for key in ("lost", "late", "duplicate", "bad_checksum", "rejected")
+                for key in (
+                    "lost",
+                    "late",
+                    "duplicate",
+                    "bad_checksum",
+                    "replayed",
+                    "unknown_peer",
+                    "rejected",
+                )
             },
             "final_state": self.final_state,
             "success": self.success,
@@ -257,15 +383,102 @@ def warm_up(config: Config, mode: Mode) -> None:
     wire.decode(buf, words, n, False, fields)
 
 
+def held_config(config: Config, duration_s: float | None) -> Config:
+    """The configuration of a hold-force run's controller: ``procedure.timeout_s`` covers the
+    hold.
+
+    ``procedure.timeout_s`` bounds a whole procedure, start to end. A hold-force run ends when
+    its duration is up (and then gets ``runtime.end_timeout_s`` to retract), so its limit is
+    that, when longer: a hold of 60 s is not a procedure that failed to finish in 30 s. The
+    steps before the hold keep their own limits (touch, settle).
+
+    Parameters
+    ----------
+    config
+        The configuration.
+    duration_s
+        The hold-force run's duration, s (None: the procedure's own limit).
+
+    Returns
+    -------
+    Config
+        ``config``, with the longer limit.
+    """
+    if duration_s is None:
+        return config
+    longest = duration_s + config.runtime.end_timeout_s
+    if longest <= config.procedure.timeout_s:
+        return config
+    procedure = config.procedure.model_copy(update={"timeout_s": longest})
+    return config.model_copy(update={"procedure": procedure})
+
+
+def synchronise(
+    device: Device,
+    config: Config,
+    scratch: ControllerArrays,
+    clock: Callable[[], int] = time.monotonic_ns,
+    sleep: Callable[[float], None] = time.sleep,
+) -> tuple[int, int]:
+    """The real-time warm-up: exchanges on the schedule, drive off, until :class:`WarmUpRule`
+    holds.
+
+    Parameters
+    ----------
+    device
+        The open device, its first sample read.
+    config
+        The configuration.
+    scratch
+        A copy of the controller each answered sample is run through (never the run's).
+    clock, sleep
+        ``time.monotonic_ns`` and ``time.sleep`` (a test's fake clock).
+
+    Returns
+    -------
+    start, seq
+        The schedule's origin (ns; the deadline of exchange ``seq`` is ``start + seq Ts``) and
+        the last exchange's seq.
+
+    Raises
+    ------
+    DeviceError
+        When the rule does not hold within its limit: the host did not keep time.
+    """
+    ts = config.simulation.control_period_s
+    period_ns = round(ts * 1e9)
+    sample = device.sample
+    warm = WarmUp(WarmUpRule.from_config(config))
+    start = clock()
+    seq = 0
+    while True:
+        seq += 1
+        deadline = start + seq * period_ns
+        remaining = deadline - clock()
+        if remaining > 0:
+            sleep(remaining * 1e-9)
+        elif remaining < -period_ns:  # a whole period lost: the schedule starts again from now
+            start -= remaining
+            deadline -= remaining
+        device.write(seq, 0.0, config.cutter.in_tube_mm, False)
+        answered = device.read(deadline + round(0.9 * period_ns))
+        if answered:
+            scratch.sample(float(sample[FIELD.a]), float(sample[FIELD.b]), True, True, ts)
+        if warm.observe(answered):
+            return start, seq
+        if warm.exhausted:
+            raise DeviceError(warm.failure())
+
+
 def run_loop(
     device: Device,
     config: Config,
     mode: Mode,
     hold_force: bool,
     duration_s: float | None,
-    log: RunLog | None = None,
+    log: RunLog | SharedRing | None = None,
     status: Status | None = None,
-    requests: RequestSource | None = None,
+    requests: RequestSource | LoopRequests | None = None,
     on_sample: Callable[[NDArray[np.float64]], None] | None = None,
     realtime: bool = True,
     keep_commands: bool = False,
@@ -288,7 +501,10 @@ def run_loop(
         When it ends with the tube in contact, a RETRACT is requested and given
         ``runtime.end_timeout_s`` to finish.
     log, status, requests
-        Where samples and events go, the status line's values, operator requests.
+        Where samples and events go (a :class:`~headmotion.runtime.logs.RunLog` in this
+        process, or the ring to the writer process), the status line's values, operator
+        requests (:class:`RequestSource`, or the ring's :class:`~headmotion.runtime.ring.
+        LoopRequests`).
     on_sample
         Called with each log row (telemetry); must not block.
     realtime
@@ -344,7 +560,12 @@ def run_loop(
         gc.enable()
         gc.unfreeze()
         raise DeviceError(f"no sample within {config.runtime.answer_timeout_s:g} s of pairing")
-    arrays = ControllerArrays.build(config, mode, float(sample[FIELD.a]), hold_force=hold_force)
+    # a hold lasts the operator's duration: the procedure's whole-run limit is that, not the
+    # procedure's own (its steps up to the hold keep their own time limits)
+    controller_config = held_config(config, duration_s) if hold_force else config
+    arrays = ControllerArrays.build(
+        controller_config, mode, float(sample[FIELD.a]), hold_force=hold_force
+    )
     ss, ps, cs = arrays.supervisor_s, arrays.procedure_s, arrays.state
 
     def note(t_s: float, kind: str, state: str, alarm: str = "") -> None:
@@ -352,45 +573,24 @@ def run_loop(
         if log is not None:
             log.event(t_s, kind, state, alarm)
 
-    # warm up before the supervisor's timing checks are armed: exchanges on the schedule with
-    # the drive off, each sample run through a scratch copy of the controller (its code and
-    # data paged in and in the caches), until half of the last SYNC_SAMPLES were answered in
-    # time; so the first sample the controller sees comes from a device already in step. A
-    # host that stalls at the start gets runtime.answer_timeout_s to get there. (In lock-step
-    # the first sample is the controller's: there is no schedule to be in step with.) Half,
-    # not all: on a loaded host a run that could still hold the force is not refused at once.
-    scratch = ControllerArrays.build(config, mode, float(sample[FIELD.a]), hold_force=hold_force)
-    start = time.monotonic_ns()
-    give_up = start + answer_ns
-    seq = window = best = 0
-    in_time = np.zeros(SYNC_SAMPLES, dtype=np.bool_)
-    while not lockstep:
-        seq += 1
-        deadline = start + seq * period_ns
-        remaining = deadline - time.monotonic_ns()
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
-        elif remaining < -period_ns:  # a whole period lost: the schedule starts again from now
-            start -= remaining
-            deadline -= remaining
-        device.write(seq, 0.0, config.cutter.in_tube_mm, False)
-        on_time = answered = device.read(deadline + round(0.9 * period_ns))
-        if answered:
-            scratch.sample(float(sample[FIELD.a]), float(sample[FIELD.b]), True, True, ts)
-        slot = seq % SYNC_SAMPLES
-        window += int(on_time) - int(in_time[slot])
-        in_time[slot] = on_time
-        best = max(best, window)
-        if seq >= SYNC_SAMPLES and window >= SYNC_SAMPLES // 2:
-            break
-        if time.monotonic_ns() >= give_up:
+    # warm up before the supervisor's timing checks are armed (WarmUpRule): exchanges on the
+    # schedule with the drive off, each sample run through a scratch copy of the controller
+    # (its code and data paged in and in the caches), so that the first sample the controller
+    # sees comes from a device in step, on a host that has just kept time as the supervisor
+    # will ask it to. (In lock-step the first sample is the controller's: there is no schedule
+    # to be in step with.)
+    scratch = ControllerArrays.build(
+        controller_config, mode, float(sample[FIELD.a]), hold_force=hold_force
+    )
+    start, seq = time.monotonic_ns(), 0
+    if not lockstep:
+        try:
+            start, seq = synchronise(device, config, scratch)
+        except DeviceError:
             sys.setswitchinterval(switch)
             gc.enable()
             gc.unfreeze()
-            raise DeviceError(
-                f"the device answered at most {best} of {SYNC_SAMPLES} consecutive commands "
-                f"on time in {config.runtime.answer_timeout_s:g} s"
-            )
+            raise
     # the counts start with the controller; the strangers are counted over the whole session
     strangers = device.counts.unknown_peer
     device.counts = type(device.counts)()
