@@ -768,13 +768,14 @@ def print_trials(results: dict[str, Any]) -> None:
 class ForwardingProxy:
     """runtime <-> device-sim on loopback, in a thread; records every COMMAND it forwards."""
 
-    def __init__(self, device_port: int) -> None:
+    def __init__(self, device_port: int, realtime: bool = False) -> None:
         self.runtime_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.runtime_side.bind((HOST, 0))
         self.device_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.device_side.bind((HOST, 0))
         self.device_side.connect((HOST, device_port))
         self.port = int(self.runtime_side.getsockname()[1])
+        self.realtime = realtime  # the forwarding thread asks for SCHED_FIFO, as both ends do
         self.runtime: tuple[str, int] | None = None
         self.commands: list[bytes] = []
         self.enabled = 0  # commands with the drive enabled
@@ -786,6 +787,8 @@ class ForwardingProxy:
     def _run(self) -> None:
         from headmotion.runtime import protocol as wire
 
+        if self.realtime:
+            request_realtime()  # this thread's own scheduling: it is on the link's path
         flags_at = wire.HEADER_SIZE + wire.COMMAND_AT.flags
         sockets = [self.runtime_side, self.device_side]
         while not self._stop:
@@ -825,6 +828,7 @@ def kill_and_replay(args: argparse.Namespace) -> dict[str, Any]:
     config = load_config()
     limit_ms = config.runtime.watchdog_ms + 10.0
     rows: list[dict[str, Any]] = []
+    failed: list[str] = []
     began = time.monotonic()
     attempts = 0
     while len(rows) < args.kill_replay and attempts < 3 * args.kill_replay:
@@ -833,18 +837,25 @@ def kill_and_replay(args: argparse.Namespace) -> dict[str, Any]:
         load = os.getloadavg()[0]
         replayed_sent = 0
         with device_sim(port, args.spin, 600.0, realtime=args.realtime) as sim:
-            proxy = ForwardingProxy(port)
+            proxy = ForwardingProxy(port, args.realtime)
             command = [sys.executable, "-m", "headmotion", "run", "--device"]
             command += [f"udp://{HOST}:{proxy.port}", "--hold-force", "--duration", "60"]
             command += ["--json", "--no-telemetry", "--no-commands"]
             command += ["--realtime"] if args.realtime else ["--no-realtime"]
-            run = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
             try:
                 give_up = time.monotonic() + STARTUP_TIMEOUT_S
                 while proxy.enabled < 500 and run.poll() is None and time.monotonic() < give_up:
                     time.sleep(0.005)
                 if run.poll() is not None or proxy.enabled < 500:
-                    continue  # it did not get to drive the stage (a warm-up refused): again
+                    # it did not get to drive the stage (a warm-up refused, a trip): again
+                    run.kill()
+                    _, err = run.communicate()
+                    failed.append(
+                        f"{proxy.enabled} commands enabled the drive; "
+                        + (err.decode(errors="replace").strip().splitlines() or ["?"])[-1]
+                    )
+                    continue
                 os.kill(run.pid, signal.SIGKILL)
                 proxy.forwarding = False  # what the dead run's socket would get is nothing
                 capture = proxy.commands[-400:]
@@ -884,6 +895,7 @@ def kill_and_replay(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "trials": rows,
         "attempts": attempts,
+        "failed_attempts": failed,
         "limit_ms": limit_ms,
         "passed": sum(1 for row in rows if row["passed"]),
         "realtime": args.realtime,
@@ -904,6 +916,8 @@ def print_kill_replay(results: dict[str, Any]) -> None:
             f"{row['device_replayed']!s:>8} {row['retract']!s:>9} {row['load_1min']:5.2f}"
             + ("" if row["passed"] else "  FAIL")
         )
+    for reason in results["failed_attempts"]:
+        print(f"  an attempt that did not get to drive the stage: {reason}")
     print(
         f"  passed {results['passed']} of {len(results['trials'])} "
         f"({results['attempts']} attempts); {results['seconds']:.0f} s"

@@ -25,6 +25,7 @@ from headmotion.runtime.device import DeviceError, UdpDevice
 from headmotion.runtime.logs import ROW, read_events
 from headmotion.runtime.loop import run_loop
 from headmotion.sim.procedure import ProcedureResult, simulate_procedure
+from tests.runtime.conftest import write_config
 
 FAULTS = ["spike@3.1:0.05", "dropout@3.4:20", "overrun@3.7:30"]  # N, samples, ms
 RUN_TIMEOUT_S = 300.0  # a subprocess that may compile the controller on a cold cache
@@ -124,10 +125,12 @@ def test_a_device_in_the_other_mode_is_refused_and_stays_free(
 def test_run_lockstep_from_the_command_line(device_sim, tmp_path: Path) -> None:
     """``headmotion run --lockstep --procedure``: the procedure succeeds, the log's run/end
     event has the last sample's time, and the JSON summary has no NaN."""
-    config = load_config()
+    # a loaded host may take longer than the default 2 s to answer the pairing
+    config_file = write_config(tmp_path / "slow.toml", "[runtime]\nanswer_timeout_s = 30.0\n")
+    config = load_config(path=config_file)
     expected = batch(config, [])
     log = tmp_path / "run"
-    with device_sim("--lockstep") as sim:
+    with device_sim("--lockstep", "--config", str(config_file)) as sim:
         done = subprocess.run(
             [
                 sys.executable,
@@ -143,6 +146,8 @@ def test_run_lockstep_from_the_command_line(device_sim, tmp_path: Path) -> None:
                 "--no-telemetry",
                 "--no-commands",
                 "--json",
+                "--config",
+                str(config_file),
             ],
             capture_output=True,
             text=True,
