@@ -77,3 +77,26 @@ def compiled_loop(func: F) -> F:
     """Compile a per-sample loop or block on its own (cached, numpy error model, clean-up)."""
     compiled = njit(cache=True, error_model="numpy", pipeline_class=CleanupCompiler)(func)
     return cast(F, compiled)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def bounded(count: int, limit: int) -> int:
+    """A loop's trip count with its fixed upper bound: ``range(bounded(n, LIMIT))``.
+
+    numba runs ``min(count, limit)`` iterations; the C generator (:mod:`headmotion.codegen`)
+    emits a loop of ``limit`` iterations that stops after ``count``, so the exported C has a
+    fixed loop bound while both run the same iterations. ``limit`` must be a module constant.
+
+    Parameters
+    ----------
+    count
+        The iterations wanted.
+    limit
+        The most the loop may ever run (a layout's size, such as ``lti.MAX_ORDER``).
+
+    Returns
+    -------
+    int
+        ``min(count, limit)``.
+    """
+    return min(count, limit)

@@ -37,6 +37,7 @@ import scipy.signal
 from numba import njit
 from numpy.typing import NDArray
 
+from headmotion.compiled import bounded
 from headmotion.layout import packed
 
 MAX_ORDER = 6
@@ -298,7 +299,7 @@ def filter_step(
     n = int(p[p_at + FILTER.order])
     if n < 0:  # a SectionFilter
         y = p[p_at + SECTION.gain] * u
-        for j in range(-int(p[p_at + SECTION.order])):
+        for j in range(bounded(-int(p[p_at + SECTION.order]), SECTIONS)):
             c = p_at + SECTION.sections + N_SECTION_COEFFICIENTS * j
             s = s_at + 2 * j
             out = y + state[s]
@@ -313,7 +314,7 @@ def filter_step(
     if n == 0:
         return p[b] * u
     y = p[b] * u + state[s_at + 0]
-    for i in range(n - 1):
+    for i in range(bounded(n - 1, MAX_ORDER)):
         state[s_at + i] = state[s_at + i + 1] + p[b + i + 1] * u - p[a + i] * y
     state[s_at + n - 1] = p[b + n] * u - p[a + n - 1] * y
     return y
@@ -338,7 +339,7 @@ def filter_dc_gain(p: NDArray[np.float64], p_at: int = 0) -> float:
     n = int(p[p_at + FILTER.order])
     if n < 0:  # a SectionFilter: the product of the sections' gains
         gain = p[p_at + SECTION.gain]
-        for j in range(-int(p[p_at + SECTION.order])):
+        for j in range(bounded(-int(p[p_at + SECTION.order]), SECTIONS)):
             c = p_at + SECTION.sections + N_SECTION_COEFFICIENTS * j
             gain *= (1.0 + p[c + COEFFICIENT.beta_1] + p[c + COEFFICIENT.beta_2]) / (
                 1.0 + p[c + COEFFICIENT.alpha_1] + p[c + COEFFICIENT.alpha_2]
@@ -346,8 +347,8 @@ def filter_dc_gain(p: NDArray[np.float64], p_at: int = 0) -> float:
         return gain
     numerator = 0.0
     denominator = 1.0
-    for i in range(n + 1):
+    for i in range(bounded(n + 1, MAX_ORDER + 1)):
         numerator += p[p_at + FILTER.b + i]
-    for i in range(n):
+    for i in range(bounded(n, MAX_ORDER)):
         denominator += p[p_at + FILTER.a + i]
     return numerator / denominator

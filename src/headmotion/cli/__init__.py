@@ -15,6 +15,7 @@ with working("loading headmotion…"):
     from headmotion.cli import runtime as _runtime  # noqa: F401
     from headmotion.cli import dashboard as _dashboard  # noqa: F401
     from headmotion.cli import sweep as _sweep  # noqa: F401
+    from headmotion.cli import export as _export  # noqa: F401
     # isort: on
 
 __all__ = ["app", "main"]

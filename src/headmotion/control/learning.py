@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from headmotion.compiled import bounded
 from headmotion.config import Config
 from headmotion.layout import packed
 
@@ -294,7 +295,7 @@ def afc_step(
     keep = 1.0 - p[p_at + PARAMS.leakage]
     limit = p[p_at + PARAMS.limit]
     output = 0.0
-    for h in range(int(p[p_at + PARAMS.harmonics])):
+    for h in range(bounded(int(p[p_at + PARAMS.harmonics]), MAX_HARMONICS)):
         angle = (h + 1) * phase
         c = math.cos(angle)
         n = math.sin(angle)

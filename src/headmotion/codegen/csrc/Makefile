@@ -1,0 +1,20 @@
+# Builds the exported controller and its harnesses (headmotion export-c).
+# -ffp-contract=off: no fused multiply-add, so the C computes the numba core's numbers bit for
+# bit (LLVM, under numba, does not contract either).
+CC ?= cc
+CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic -ffp-contract=off
+LDLIBS = -lm
+
+all: hm_replay
+
+hm_replay: hm_replay.c headmotion_controller.c headmotion_controller.h
+	$(CC) $(CFLAGS) -o $@ hm_replay.c headmotion_controller.c $(LDLIBS)
+
+# per-function stack use (gcc): headmotion_controller.su
+stack-usage: headmotion_controller.c headmotion_controller.h
+	$(CC) $(CFLAGS) -fstack-usage -c -o headmotion_controller.o headmotion_controller.c
+
+clean:
+	rm -f hm_replay hm_rt *.o *.su
+
+.PHONY: all clean stack-usage
