@@ -98,6 +98,8 @@ def _verify(
         )
     from headmotion.codegen.verify import TOLERANCE_V, compiler, verify
     from headmotion.control.cascade import Mode
+    from headmotion.procedure import steps
+    from headmotion.procedure import supervisor as sup
 
     compiler()  # one line and exit 2 before anything runs
     manifest = json.loads((folder / MANIFEST).read_text())
@@ -122,6 +124,14 @@ def _verify(
                 f"{c.mode.label:22s} {c.scenario:10s} {c.samples:7d} samples: "
                 f"largest |dU| {c.command_difference:.3g} V, final state {c.state_difference:.3g}; "
                 f"modes, steps, alarms: {flags}"
+            )
+            console.print(
+                "    visited: "
+                + " ".join(sup.MODE_NAMES[m] for m in c.modes_visited)
+                + "; "
+                + " ".join(steps.STATE_NAMES[s] for s in c.steps_visited)
+                + "; alarms "
+                + " ".join(sup.alarm_names(c.alarms_raised))
             )
 
     with working("running the numba core and hm_replay…"):

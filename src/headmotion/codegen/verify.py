@@ -302,8 +302,9 @@ class Comparison:
     command_difference: float  # largest |C - numba|, V
     state_difference: float  # largest |C - numba| over the final state vector
     mismatched: dict[str, int]  # integer outputs (modes, steps, alarms): samples that differ
-    final_step: int
-    final_mode: int
+    steps_visited: tuple[int, ...]  # procedure steps the run went through
+    modes_visited: tuple[int, ...]  # supervisor modes
+    alarms_raised: int  # every alarm bit raised in the run
 
     @property
     def equal(self) -> bool:
@@ -388,8 +389,9 @@ def replay(folder: Path, mode: Mode, recording: Recording, work: Path, name: str
         command_difference=_difference(c_out[:, columns["command"]], numba[:, columns["command"]]),
         state_difference=_difference(c_state, recording.state),
         mismatched=mismatched,
-        final_step=int(numba[-1, columns["procedure_step"]]) if numba.size else 0,
-        final_mode=int(numba[-1, columns["supervisor_mode"]]) if numba.size else 0,
+        steps_visited=tuple(int(v) for v in np.unique(numba[:, columns["procedure_step"]])),
+        modes_visited=tuple(int(v) for v in np.unique(numba[:, columns["supervisor_mode"]])),
+        alarms_raised=int(np.bitwise_or.reduce(numba[:, columns["alarms"]].astype(np.int64))),
     )
 
 
