@@ -23,6 +23,7 @@ from headmotion.control.cascade import Mode
 from headmotion.procedure import steps
 from headmotion.procedure import supervisor as sup
 from tests.cli.test_paper import assert_user_error, run
+from tests.codegen.test_translate import STRICT
 
 pytestmark = pytest.mark.skipif(
     shutil.which("gcc") is None or shutil.which("make") is None, reason="needs gcc and make"
@@ -45,11 +46,16 @@ def exported(tmp_path_factory: pytest.TempPathFactory, paper_config: Config) -> 
 def test_controller_object_has_no_mutable_state_and_only_libm_calls(exported: Path) -> None:
     obj = exported / "controller.o"
     subprocess.run(
-        ["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
         # freestanding: gcc may not fuse sin and cos into glibc's sincos, so the calls left are
         # the source's own
-        + ["-ffp-contract=off", "-ffreestanding", "-c", "-o", str(obj)]
-        + [str(exported / "headmotion_controller.c")],
+        [
+            *STRICT,
+            "-ffreestanding",
+            "-c",
+            "-o",
+            str(obj),
+            str(exported / "headmotion_controller.c"),
+        ],
         check=True,
     )
     symbols = subprocess.run(["nm", str(obj)], capture_output=True, text=True, check=True).stdout
@@ -152,9 +158,7 @@ def test_export_then_verify_from_the_command_line(
     code, printed, _ = run(["export-c", "--out", str(out), "--mode", "force+dob"], capsys)
     assert code == 0, printed
     assert "force+dob" in printed
-    code, printed, _ = run(
-        ["export-c", "--verify", str(out), "--duration", "3", "--json"], capsys
-    )
+    code, printed, _ = run(["export-c", "--verify", str(out), "--duration", "3", "--json"], capsys)
     assert code == 0
     assert '"equal": true' in printed
     assert '"largest_command_difference_v": 0.0' in printed

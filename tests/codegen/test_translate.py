@@ -21,6 +21,8 @@ from headmotion.codegen.translate import HELPERS, Translator, UnsupportedConstru
 from headmotion.compiled import bounded
 
 LIMIT = 4
+STRICT = ["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off"]
+"""The export's Makefile flags."""
 SCALE = 1.5
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -57,7 +59,7 @@ def corners(v: NDArray[np.float64], out: NDArray[np.float64], count: int) -> flo
     flags = 0
     if not math.isfinite(a):
         flags |= 1
-    if a != a or b > 2.0 and a < 0.0:
+    if a != a or (b > 2.0 and a < 0.0):
         flags |= 2
     out[9] = flags
     out[10] = abs(a) + abs(whole_b)
@@ -100,8 +102,7 @@ def test_constructs_match_numba_bit_for_bit(tmp_path: Path) -> None:
     source.write_text(HARNESS % (HELPERS, code))
     binary = tmp_path / "corners"
     subprocess.run(
-        ["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-        + ["-ffp-contract=off", "-o", str(binary), str(source), "-lm"],
+        [*STRICT, "-o", str(binary), str(source), "-lm"],
         check=True,
     )
     rng = np.random.default_rng(7)
