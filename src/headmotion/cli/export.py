@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -19,7 +19,7 @@ from headmotion.cli.app import (
     working,
 )
 from headmotion.cli.procedure import PROCEDURE_MODES, compensation_mode
-from headmotion.config import load_config
+from headmotion.config import Config, load_config
 from headmotion.errors import UserError
 
 
@@ -47,6 +47,15 @@ def export_c(
             file_okay=False,
         ),
     ] = None,
+    report: Annotated[
+        Path | None,
+        typer.Option(
+            "--report",
+            help="Build an exported folder with gcc's stack usage and print, per mode, the "
+            "stack and the worst-case operation count of one hm_step.",
+            file_okay=False,
+        ),
+    ] = None,
     duration: Annotated[
         str,
         typer.Option(
@@ -58,9 +67,14 @@ def export_c(
     json_output: JsonOption = False,
 ) -> None:
     """Write the controller (cascade, supervisor, procedure) as C99 source, or --verify it."""
-    if (out is None) == (verify is None):
-        raise UserError("export-c: give either --out DIR (export) or --verify DIR (check)")
+    if sum(x is not None for x in (out, verify, report)) != 1:
+        raise UserError(
+            "export-c: give one of --out DIR (export), --verify DIR (check) or --report DIR"
+        )
     modes = tuple(compensation_mode(m) for m in mode) if mode else None
+    if report is not None:
+        _report(report, modes, preset, config, json_output)
+        return
     if verify is not None:
         _verify(verify, modes, positive_number("--duration", duration), preset, config, json_output)
         return
@@ -81,6 +95,74 @@ def export_c(
     )
 
 
+def _exported(folder: Path, modes: tuple[object, ...] | None) -> tuple[Any, ...]:
+    """The modes exported in ``folder`` (those of ``modes``, if given)."""
+    from headmotion.codegen.export import HEADER, MANIFEST
+    from headmotion.control.cascade import Mode
+
+    if not (folder / HEADER).is_file() or not (folder / MANIFEST).is_file():
+        raise UserError(
+            f"{folder}: not an export folder (no {HEADER} or {MANIFEST}; "
+            "write one with export-c --out)"
+        )
+    manifest = json.loads((folder / MANIFEST).read_text())
+    exported = tuple(Mode.parse(label) for label in manifest["modes"])
+    selected = tuple(m for m in exported if modes is None or m in modes)
+    if not selected:
+        raise UserError(
+            f"--mode: not exported in {folder} (it holds {', '.join(manifest['modes'])})"
+        )
+    return selected
+
+
+def _settings(folder: Path, preset: str | None, config: Path | None) -> Config:
+    from headmotion.codegen.export import CONFIG
+
+    if config is None and preset is None:
+        config = folder / CONFIG
+    return load_config(preset=preset, path=config)
+
+
+def _report(
+    folder: Path,
+    modes: tuple[object, ...] | None,
+    preset: str | None,
+    config: Path | None,
+    json_output: bool,
+) -> None:
+    from headmotion.codegen.cost import stack_use, worst_case_operations
+    from headmotion.codegen.export import rest_state
+    from headmotion.codegen.verify import make
+    from headmotion.procedure.controller import controller_sample
+
+    selected = _exported(folder, modes)
+    settings = _settings(folder, preset, config)
+    make(folder, "stack-usage")
+    stack = stack_use(folder / "headmotion_controller.ci")
+    rows = []
+    for m in selected:
+        params, _, _ = rest_state(settings, m)
+        cost = worst_case_operations(controller_sample, params)
+        rows.append(
+            {"mode": m.label, "stack_bytes": stack.bytes, **cost.__dict__, "total": cost.total}
+        )
+    if json_output:
+        typer.echo(json.dumps({"modes": rows, "stack_path": stack.path, "libm": stack.libm}))
+        return
+    console = stdout_console()
+    console.print(
+        f"stack of hm_step: {stack.bytes} bytes (deepest path {' -> '.join(stack.path)}; "
+        f"plus libm's own: {', '.join(stack.libm)}); the same code runs every mode"
+    )
+    console.print("worst-case operations of one hm_step (an upper bound over all inputs):")
+    for row in rows:
+        console.print(
+            f"  {row['mode']:22s} {row['total']:5d}: arithmetic {row['arithmetic']}, "
+            f"comparisons {row['comparisons']}, libm calls {row['libm']}, "
+            f"loads {row['loads']}, stores {row['stores']}"
+        )
+
+
 def _verify(
     folder: Path,
     modes: tuple[object, ...] | None,
@@ -89,29 +171,13 @@ def _verify(
     config: Path | None,
     json_output: bool,
 ) -> None:
-    from headmotion.codegen.export import CONFIG, HEADER, MANIFEST
-
-    if not (folder / HEADER).is_file() or not (folder / MANIFEST).is_file():
-        raise UserError(
-            f"--verify {folder}: not an export folder (no {HEADER} or {MANIFEST}; "
-            "write one with export-c --out)"
-        )
     from headmotion.codegen.verify import TOLERANCE_V, compiler, verify
-    from headmotion.control.cascade import Mode
     from headmotion.procedure import steps
     from headmotion.procedure import supervisor as sup
 
     compiler()  # one line and exit 2 before anything runs
-    manifest = json.loads((folder / MANIFEST).read_text())
-    exported = tuple(Mode.parse(label) for label in manifest["modes"])
-    selected = tuple(m for m in exported if modes is None or m in modes)
-    if not selected:
-        raise UserError(
-            f"--mode: not exported in {folder} (it holds {', '.join(manifest['modes'])})"
-        )
-    if config is None and preset is None:
-        config = folder / CONFIG
-    settings = load_config(preset=preset, path=config)
+    selected = _exported(folder, modes)
+    settings = _settings(folder, preset, config)
     console = stdout_console()
 
     def show(c: object) -> None:

@@ -267,12 +267,19 @@ def compiler() -> str:
 
 
 def build(folder: Path) -> None:
-    """Build the harnesses in an export folder with its Makefile.
+    """Build ``hm_replay`` in an export folder with its Makefile (:func:`make`)."""
+    make(folder, "hm_replay")
+
+
+def make(folder: Path, target: str) -> None:
+    """Build a target of an export folder's Makefile.
 
     Parameters
     ----------
     folder
         The export folder.
+    target
+        The Makefile's target.
 
     Raises
     ------
@@ -281,7 +288,7 @@ def build(folder: Path) -> None:
     """
     cc = compiler()
     result = subprocess.run(
-        ["make", "-s", "-C", str(folder), f"CC={cc}", "hm_replay"],
+        ["make", "-s", "-C", str(folder), f"CC={cc}", target],
         capture_output=True,
         text=True,
         check=False,

@@ -10,11 +10,11 @@ all: hm_replay
 hm_replay: hm_replay.c headmotion_controller.c headmotion_controller.h
 	$(CC) $(CFLAGS) -o $@ hm_replay.c headmotion_controller.c $(LDLIBS)
 
-# per-function stack use (gcc): headmotion_controller.su
+# per-function stack use and the call graph (gcc): headmotion_controller.su, .ci
 stack-usage: headmotion_controller.c headmotion_controller.h
-	$(CC) $(CFLAGS) -fstack-usage -c -o headmotion_controller.o headmotion_controller.c
+	$(CC) $(CFLAGS) -fstack-usage -fcallgraph-info=su -c -o headmotion_controller.o headmotion_controller.c
 
 clean:
-	rm -f hm_replay hm_rt *.o *.su
+	rm -f hm_replay hm_rt *.o *.su *.ci
 
 .PHONY: all clean stack-usage
