@@ -5,16 +5,19 @@ CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic -ffp-contract=off
 LDLIBS = -lm
 
-all: hm_replay
+all: hm_replay hm_bench
 
 hm_replay: hm_replay.c headmotion_controller.c headmotion_controller.h
 	$(CC) $(CFLAGS) -o $@ hm_replay.c headmotion_controller.c $(LDLIBS)
+
+hm_bench: hm_bench.c headmotion_controller.c headmotion_controller.h
+	$(CC) $(CFLAGS) -o $@ hm_bench.c headmotion_controller.c $(LDLIBS)
 
 # per-function stack use and the call graph (gcc): headmotion_controller.su, .ci
 stack-usage: headmotion_controller.c headmotion_controller.h
 	$(CC) $(CFLAGS) -fstack-usage -fcallgraph-info=su -c -o headmotion_controller.o headmotion_controller.c
 
 clean:
-	rm -f hm_replay hm_rt *.o *.su *.ci
+	rm -f hm_replay hm_bench hm_rt *.o *.su *.ci
 
 .PHONY: all clean stack-usage
