@@ -38,7 +38,7 @@ HEADER = "headmotion_controller.h"
 SOURCE = "headmotion_controller.c"
 MANIFEST = "headmotion_export.json"
 CONFIG = "config.toml"
-HARNESSES = ("hm_replay.c", "hm_bench.c")
+HARNESSES = ("hm_replay.c", "hm_bench.c", "hm_wire.c", "hm_wire.h")
 EXPORTED_MODES = tuple(mode for mode in Mode if mode != Mode.NONE)
 """The modes with a parameter set: the device controller refuses ``none`` (it cannot hold a
 contact force), as :meth:`ControllerArrays.build` does."""
