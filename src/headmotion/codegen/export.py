@@ -31,14 +31,14 @@ from headmotion.config import Config, to_toml
 from headmotion.control import cascade
 from headmotion.control.cascade import Mode
 from headmotion.errors import UserError
-from headmotion.procedure import controller, steps
+from headmotion.procedure import controller, outcome, steps
 from headmotion.procedure import supervisor as sup
 
 HEADER = "headmotion_controller.h"
 SOURCE = "headmotion_controller.c"
 MANIFEST = "headmotion_export.json"
 CONFIG = "config.toml"
-HARNESSES = ("hm_replay.c", "hm_bench.c", "hm_wire.c", "hm_wire.h")
+HARNESSES = ("hm_replay.c", "hm_bench.c", "hm_rt.c", "hm_wire.c", "hm_wire.h")
 EXPORTED_MODES = tuple(mode for mode in Mode if mode != Mode.NONE)
 """The modes with a parameter set: the device controller refuses ``none`` (it cannot hold a
 contact force), as :meth:`ControllerArrays.build` does."""
@@ -218,6 +218,8 @@ def generate(config: Config, modes: tuple[Mode, ...] = EXPORTED_MODES) -> Export
     translator = Translator()
     writer = translator.translate(controller.write_sample)
     sample = translator.translate(controller.controller_sample)
+    finished = translator.translate(outcome.finished)
+    contact = translator.translate(steps.in_contact_step)
     sets = {mode: rest_state(config, mode) for mode in modes}
     inputs = [(name, kind) for name, kind, _ in writer.signature.params[1:]]
     ctype = {"double": "double", "bool": "int", "int64_t": "int64_t"}
@@ -281,12 +283,26 @@ def generate(config: Config, modes: tuple[Mode, ...] = EXPORTED_MODES) -> Export
         + " ".join(f"X({ctype[kind]}, {name})" for name, kind in inputs),
         "#define HM_OUTPUT_FIELDS(X) " + " ".join(f"X({o.ctype}, {o.name})" for o in OUTPUTS),
         "",
+        "/* the runtime's settings from the config ([simulation], [runtime], [cutter]), for a",
+        "   real-time loop such as hm_rt */",
+        f"#define HM_RT_PERIOD_NS {round(config.simulation.control_period_s * 1e9)}",
+        f"#define HM_RT_LATE_MARGIN {c_double(config.runtime.late_margin)}",
+        f"#define HM_RT_ANSWER_TIMEOUT_S {c_double(config.runtime.answer_timeout_s)}",
+        f"#define HM_RT_SILENCE_TIMEOUT_S {c_double(config.runtime.silence_timeout_s)}",
+        f"#define HM_RT_END_TIMEOUT_S {c_double(config.runtime.end_timeout_s)}",
+        f"#define HM_RT_PROCEDURE_TIMEOUT_S {c_double(config.procedure.timeout_s)}",
+        f"#define HM_RT_CUTTER_IN_TUBE_MM {c_double(config.cutter.in_tube_mm)}",
+        "",
         "/* the parameter set of a compensation mode (HM_COMP_*), or NULL if not exported */",
         "const hm_params *hm_params_for_mode(int mode);",
         "/* the controller at rest at `position` (mm), out of contact, before the start */",
         "void hm_init(const hm_params *p, hm_state *s, double position);",
         "/* one control period: the readings in, the command and the states out */",
         "void hm_step(const hm_params *p, hm_state *s, const hm_inputs *in, hm_outputs *out);",
+        "/* the procedure has ended and the device is at rest (procedure.outcome.finished) */",
+        "int hm_finished(const hm_state *s);",
+        "/* a step with the tube on the membrane (procedure.steps.in_contact_step) */",
+        "int hm_in_contact_step(int step);",
         "",
         "#endif",
         "",
@@ -342,6 +358,16 @@ def generate(config: Config, modes: tuple[Mode, ...] = EXPORTED_MODES) -> Export
         + ");",
         f"    (void){sample.signature.name}(p->v, s->v);",
         *[f"    out->{o.name} = ({o.ctype})s->v[{o.offset}];" for o in OUTPUTS],
+        "}",
+        "",
+        "int hm_finished(const hm_state *s)",
+        "{",
+        f"    return {finished.signature.name}(s->v) ? 1 : 0;",
+        "}",
+        "",
+        "int hm_in_contact_step(int step)",
+        "{",
+        f"    return {contact.signature.name}(step) ? 1 : 0;",
         "}",
         "",
     ]

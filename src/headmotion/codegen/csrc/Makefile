@@ -5,13 +5,16 @@ CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic -ffp-contract=off
 LDLIBS = -lm
 
-all: hm_replay hm_bench
+all: hm_replay hm_bench hm_rt
 
 hm_replay: hm_replay.c headmotion_controller.c headmotion_controller.h
 	$(CC) $(CFLAGS) -o $@ hm_replay.c headmotion_controller.c $(LDLIBS)
 
 hm_bench: hm_bench.c headmotion_controller.c headmotion_controller.h
 	$(CC) $(CFLAGS) -o $@ hm_bench.c headmotion_controller.c $(LDLIBS)
+
+hm_rt: hm_rt.c hm_wire.c hm_wire.h headmotion_controller.c headmotion_controller.h
+	$(CC) $(CFLAGS) -o $@ hm_rt.c hm_wire.c headmotion_controller.c $(LDLIBS)
 
 # per-function stack use and the call graph (gcc): headmotion_controller.su, .ci
 stack-usage: headmotion_controller.c headmotion_controller.h
