@@ -83,9 +83,9 @@ def measure(duration_s: float, modes: tuple[Mode, ...]) -> dict[str, Any]:
         inputs_path = work / "bench-inputs.csv"
         check.write_inputs(inputs_path, recording.inputs)
         times_path = work / "times.bin"
+        where = ["--mode", str(int(mode)), "--position", repr(recording.position)]
         clock = subprocess.run(
-            [str(work / "hm_bench"), str(inputs_path), str(times_path)]
-            + ["--mode", str(int(mode)), "--position", repr(recording.position)],
+            [str(work / "hm_bench"), str(inputs_path), str(times_path), *where],
             capture_output=True,
             text=True,
             check=True,

@@ -66,6 +66,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
@@ -245,10 +246,63 @@ def measure_runtime(
         "final_state": result.final_state,
         "success": result.success,
         "reason": result.reason,
+        "timing_lost": sum("timing-lost" in event["alarm"] for event in result.events),
         "realtime": {
             "scheduler": result.realtime.scheduler,
             "memory_lock": result.realtime.memory_lock,
         },
+    }
+
+
+def build_c_loop(config: Config) -> Path:
+    """``headmotion export-c`` of ``config`` (mode force+dob) into a temporary folder, with
+    ``hm_rt`` built by its Makefile: the C real-time loop's binary."""
+    from headmotion.codegen.export import generate, write_export
+    from headmotion.codegen.verify import make
+
+    folder = Path(tempfile.mkdtemp(prefix="hm-rt-"))
+    write_export(generate(config, (MODE,)), folder, config)
+    make(folder, "hm_rt")
+    return folder / "hm_rt"
+
+
+def measure_c_runtime(binary: Path, port: int, duration_s: float, realtime: bool) -> dict[str, Any]:
+    """``hm_rt --hold-force`` against the device-sim on ``port``, in its own process, with
+    /proc/stat's steal time sampled across the run: its numbers, in measure_runtime's keys."""
+    from headmotion.procedure import outcome
+    from headmotion.procedure import supervisor as sup
+
+    with tempfile.TemporaryDirectory() as folder:
+        state_path = Path(folder) / "state.txt"
+        command = [str(binary), "--device", f"udp://{HOST}:{port}", "--hold-force"]
+        command += ["--mode", str(int(MODE)), "--duration", f"{duration_s:g}"]
+        command += ["--state", str(state_path)]
+        if realtime:
+            command.append("--realtime")
+        with StealSampler() as steal:
+            done = subprocess.run(command, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise DeviceError(done.stderr.strip() or f"hm_rt exited {done.returncode}")
+        result = json.loads(done.stdout)
+        verdict = outcome.device_verdict(np.loadtxt(state_path), True)
+    periods = result["samples"] + result["missed"]
+    return {
+        "samples": result["samples"],
+        "missed": result["missed"],
+        "periods": periods,
+        "overruns": result["overruns"],
+        "overrun_percent": 100.0 * result["overruns"] / periods if periods else math.nan,
+        "jitter_us": {k: (math.nan if v is None else v) for k, v in result["jitter_us"].items()},
+        "compute_us": result["compute_us"],
+        "packets": result["packets"],
+        "final_state": verdict.final_state,
+        "success": verdict.success,
+        "reason": verdict.reason,
+        "timing_lost": sum(
+            1 for event in result["events"] if event["new_alarms"] & sup.ALARM.timing_lost
+        ),
+        "realtime": result["realtime"],
+        "steal_ms": {"total": steal.total_ms, "largest_gap": steal.max_gap_ms},
     }
 
 
@@ -324,6 +378,22 @@ def targets(runtime: dict[str, Any]) -> dict[str, dict[str, Any]]:
     }
 
 
+MAX_C_JITTER_P99_US = 50.0
+"""Issue 19's bound on the C loop's p99 period jitter with --realtime, µs."""
+
+
+def c_targets(c: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Issue 19's targets against the C loop's numbers."""
+    p99 = c["jitter_us"]["p99"]
+    lost = c["packets"]["lost"]
+    return {
+        "jitter_p99_us": {"limit": MAX_C_JITTER_P99_US, "measured": p99, "passed": p99 <= 50.0},
+        "lost_packets": {"limit": 0, "measured": lost, "passed": lost == 0},
+        "timing_lost": {"limit": 0, "measured": c["timing_lost"], "passed": c["timing_lost"] == 0},
+        "held_the_force": {"limit": True, "measured": c["success"], "passed": bool(c["success"])},
+    }
+
+
 def device_summary(events: list[dict[str, Any]]) -> dict[str, Any] | None:
     """device-sim's summary event, if it printed one."""
     summaries = [event for event in events if event.get("event") == "summary"]
@@ -340,7 +410,10 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     serve_s = args.duration + config.runtime.end_timeout_s + DEVICE_SIM_SPARE_S
     failures: list[str] = []
     measured: dict[bool, dict[str, Any]] = {}
-    for with_log in (True, False):  # the helper thread first, then the loop alone
+    c_binary = build_c_loop(config) if args.engine == "c" else None
+    # with --engine c the log thread's run is left out: the Python loop alone runs beside the
+    # C loop, each against a fresh device-sim, one after the other
+    for with_log in (False,) if c_binary is not None else (True, False):
         while True:
             # a fresh device-sim each attempt: one paired with a controller that never
             # enabled the drive does not take another
@@ -353,9 +426,14 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
                                 config, port, args.duration, args.realtime, with_log
                             )
                     else:
-                        measured[with_log] = measure_runtime(
-                            config, port, args.duration, args.realtime, with_log
-                        )
+                        with StealSampler() as steal:
+                            measured[with_log] = measure_runtime(
+                                config, port, args.duration, args.realtime, with_log
+                            )
+                        measured[with_log]["steal_ms"] = {
+                            "total": steal.total_ms,
+                            "largest_gap": steal.max_gap_ms,
+                        }
                 break
             except DeviceError as exc:
                 failures.append(str(exc))
@@ -367,6 +445,22 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     runtime = measured[False]
     checked = targets(runtime)
     summary = device_summary(sim["events"])
+    c_runtime = None
+    if c_binary is not None:
+        c_failures = 0
+        while True:
+            port = free_udp_port()
+            try:
+                with device_sim(port, args.spin, serve_s, realtime=args.realtime) as c_sim:
+                    c_runtime = measure_c_runtime(c_binary, port, args.duration, args.realtime)
+                break
+            except DeviceError as exc:
+                failures.append(f"hm_rt: {exc}")
+                c_failures += 1
+                if c_failures >= args.attempts:
+                    raise BenchmarkError("hm_rt did not start: " + "; ".join(failures)) from None
+        c_runtime["device_sim_summary"] = device_summary(c_sim["events"])
+        c_runtime["targets"] = c_targets(c_runtime)
     flood_report = None
     if args.flood:
         on_time = runtime["samples"] - runtime["packets"]["late"]
@@ -392,7 +486,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             "failed_starts": failures,
         },
         "runtime": runtime,
-        "runtime_with_log_thread": measured[True],
+        "runtime_with_log_thread": measured.get(True),
+        "c_runtime": c_runtime,
         "flood": flood_report,
         "plain_sleep": plain,
         "jitter_ratio_p50": ratio(runtime["jitter_us"]["p50"], plain["jitter_us"]["p50"]),
@@ -435,13 +530,22 @@ def print_report(results: dict[str, Any]) -> None:
         f"({runtime['overrun_percent']:.3f} %)",
     )
     logged = results["runtime_with_log_thread"]
-    jitter_row(
-        "runtime + log thread in process",
-        logged["jitter_us"],
-        f"overruns {logged['overruns']} of {logged['periods']} periods "
-        f"({logged['overrun_percent']:.3f} %), missed {logged['missed']}, "
-        f"lost {logged['packets']['lost']}",
-    )
+    if logged is not None:
+        jitter_row(
+            "runtime + log thread in process",
+            logged["jitter_us"],
+            f"overruns {logged['overruns']} of {logged['periods']} periods "
+            f"({logged['overrun_percent']:.3f} %), missed {logged['missed']}, "
+            f"lost {logged['packets']['lost']}",
+        )
+    c = results.get("c_runtime")
+    if c is not None:
+        jitter_row(
+            f"C loop hm_rt, {results['duration_s']:g} s",
+            c["jitter_us"],
+            f"overruns {c['overruns']} of {c['periods']} periods "
+            f"({c['overrun_percent']:.3f} %), missed {c['missed']}, lost {c['packets']['lost']}",
+        )
     jitter_row(
         f"plain time.sleep, {results['sleep_duration_s']:g} s",
         plain["jitter_us"],
@@ -501,6 +605,32 @@ def print_report(results: dict[str, Any]) -> None:
             f"on-time answers {f['on_time_percent']:.2f} % of the periods (target ≥ 99 %); "
             f"watchdog tripped: {f['watchdog_tripped']}"
         )
+    if c is not None:
+        print()
+        print(
+            f"C loop (hm_rt): {c['realtime']['scheduler']}; {c['realtime']['memory_lock']}; "
+            f"packets "
+            + ", ".join(f"{k} {v}" for k, v in c["packets"].items())
+            + f"; timing-lost {c['timing_lost']}; final state {c['final_state']} ({c['reason']})"
+        )
+        print(
+            f"  compute p50 {c['compute_us']['p50']:.2f} µs, p99 {c['compute_us']['p99']:.2f} µs; "
+            f"steal during the run: {c['steal_ms']['total']:.0f} ms in all, largest gap of one "
+            f"CPU {c['steal_ms']['largest_gap']:.0f} ms"
+        )
+        py_steal = runtime.get("steal_ms")
+        if py_steal is not None:
+            print(
+                f"  the Python loop's run: steal {py_steal['total']:.0f} ms in all, largest gap "
+                f"{py_steal['largest_gap']:.0f} ms; timing-lost {runtime['timing_lost']}; "
+                f"final state {runtime['final_state']} ({runtime['reason']})"
+            )
+        print("Targets (issue 19, C loop, --realtime)")
+        for key, target in c["targets"].items():
+            print(
+                f"  {key:<30} {target['measured']!s:>9}   limit {target['limit']!s:<8} "
+                f"{'PASS' if target['passed'] else 'FAIL'}"
+            )
     print(f"\nThis run took {results['seconds']:.0f} s.")
 
 
@@ -744,6 +874,13 @@ def main(argv: list[str] | None = None) -> int:
         "does not answer the first commands (default 5; failed starts are reported)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
+    parser.add_argument(
+        "--engine",
+        choices=("python", "c"),
+        default="python",
+        help="c: also run the exported C loop (hm_rt) in the same run, after the Python loop "
+        "alone (the log thread's run is then left out)",
+    )
     parser.add_argument(
         "--flood", type=float, default=0.0, help="stranger datagrams a second during the run"
     )
