@@ -234,3 +234,81 @@ def _verify(
         )
     if not equal:
         raise typer.Exit(1)
+
+
+def run_c_engine(
+    settings: Config,
+    mode: Any,
+    device: str,
+    hold_force: bool,
+    seconds: float | None,
+    key_file: Path | None,
+    realtime: bool,
+    json_output: bool,
+) -> None:
+    """``headmotion run --engine c``: export the controller, build ``hm_rt``, run it against
+    ``device`` and supervise it; the verdict from its final state, by the same outcome
+    function as the Python loop's.
+
+    Raises
+    ------
+    UserError
+        When no compiler is installed, the build fails, or ``hm_rt`` stops with an error (its
+        one line).
+    """
+    import subprocess
+    import tempfile
+
+    import numpy as np
+
+    from headmotion.codegen.export import generate, write_export
+    from headmotion.codegen.verify import make
+    from headmotion.procedure import outcome
+    from headmotion.procedure import supervisor as sup
+
+    with tempfile.TemporaryDirectory(prefix="hm-rt-") as folder:
+        out = Path(folder)
+        with working("exporting the controller to C and building hm_rt…"):
+            write_export(generate(settings, (mode,)), out, settings)
+            make(out, "hm_rt")
+        command = [str(out / "hm_rt"), "--device", device, "--mode", str(int(mode))]
+        command += ["--state", str(out / "state.txt")]
+        if hold_force:
+            command.append("--hold-force")
+        if seconds is not None:
+            command += ["--duration", f"{seconds:g}"]
+        if key_file is not None:
+            command += ["--key-file", str(key_file)]
+        if realtime:
+            command.append("--realtime")
+        process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        try:
+            printed, errors = process.communicate()
+        except KeyboardInterrupt:  # hm_rt gets the SIGINT too; wait for its report
+            printed, errors = process.communicate()
+        if process.returncode != 0:
+            lines = errors.strip().splitlines() or [f"hm_rt exited with {process.returncode}"]
+            raise UserError(lines[-1])
+        result = json.loads(printed)
+        verdict = outcome.device_verdict(np.loadtxt(out / "state.txt"), hold_force)
+    result.update(final_state=verdict.final_state, success=verdict.success, reason=verdict.reason)
+    for event in result["events"]:
+        event["alarm"] = ",".join(sup.alarm_names(event.pop("new_alarms")))
+    if json_output:
+        typer.echo(json.dumps(result))
+        return
+    console = stdout_console()
+    rt = result["realtime"]
+    jitter = result["jitter_us"]
+    console.print(f"Engine c (hm_rt). Realtime: {rt['scheduler']}; {rt['memory_lock']}.")
+    console.print(
+        f"{result['samples']} samples, {result['missed']} missed, {result['overruns']} overruns; "
+        f"period jitter p50 {jitter['p50']} µs, p99 {jitter['p99']} µs, max {jitter['max']} µs"
+    )
+    console.print(
+        "Packets: " + ", ".join(f"{name} {value}" for name, value in result["packets"].items())
+    )
+    tag = "[green]SUCCESS[/green]" if verdict.success else "[red]FAILED[/red]"
+    console.print(f"{tag}: {verdict.reason}. Final state {verdict.final_state}.")

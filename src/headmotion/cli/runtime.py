@@ -225,8 +225,19 @@ def run(
         bool, typer.Option("--no-commands", help="Open no command channel.")
     ] = False,
     lockstep: LockstepOption = False,
+    engine: Annotated[
+        str,
+        typer.Option(
+            "--engine",
+            help="python: this process's loop; c: the controller exported to C (export-c) in "
+            "hm_rt, a C real-time loop this command builds, starts and supervises (no "
+            "telemetry, command channel, --log or lock-step yet).",
+        ),
+    ] = "python",
 ) -> None:
     """Run the controller, supervisor and procedure against a device, in real time or lock-step."""
+    if engine not in ("python", "c"):
+        raise UserError(f"--engine {engine!r}: allowed: python, c")
     with working("loading the runtime…"):
         from headmotion.procedure.controller import check_procedure_config, controller_sample
         from headmotion.runtime.device import UdpDevice, parse_device_url
@@ -242,6 +253,18 @@ def run(
     if hold_force and seconds is None:
         raise UserError("--hold-force needs --duration (how long to hold the force)")
     key = read_key(bind, key_file)
+    if engine == "c":
+        from headmotion.cli.export import run_c_engine
+
+        for given, option in ((log, "--log"), (lockstep or None, "--lockstep")):
+            if given:
+                raise UserError(f"{option}: not available with --engine c yet")
+        settings = load_config(preset=preset, path=config)
+        check_procedure_config(settings)
+        run_c_engine(
+            settings, selected, device, hold_force, seconds, key_file, realtime, json_output
+        )
+        return
     publish, serve, defaults = channel_endpoints(telemetry, commands, no_telemetry, no_commands)
     settings = load_config(preset=preset, path=config)
     check_procedure_config(settings)
