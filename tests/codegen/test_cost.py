@@ -63,9 +63,9 @@ def test_modes_cost_what_they_switch_on(paper_config: Config) -> None:
         for m in EXPORTED_MODES
     }
     harmonics = paper_config.compensators.afc_harmonics
-    # per harmonic a cos, a sin and the amplitude's sqrt; and the isfinite of the force error
+    # per harmonic a cos, a sin and the amplitude's sqrt
     extra = counts[Mode.FORCE_LEARNING].libm - counts[Mode.FORCE_DOB3_LEAD].libm
-    assert extra == 3 * harmonics + 1
+    assert extra == 3 * harmonics
     assert len({counts[m].libm for m in EXPORTED_MODES if m != Mode.FORCE_LEARNING}) == 1
     # the paper's DOB runs in mode force too (so a switch finds it settled): same arithmetic
     assert counts[Mode.FORCE].arithmetic == counts[Mode.FORCE_DOB].arithmetic

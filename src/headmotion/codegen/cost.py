@@ -8,7 +8,7 @@ filter's order, the number of harmonics) is decided as it will be in that mode; 
 parameters, else its fixed bound) times its body; an early return taken for certain ends the
 count. The result is an upper bound over all inputs, per mode: arithmetic operations on
 values not known in advance (index arithmetic on known offsets is folded, as the compiler
-folds it), comparisons, libm calls, and loads and stores of the parameter and state vectors.
+folds it), comparisons (``isfinite`` and ``isnan`` among them), libm calls, and loads and stores of the parameter and state vectors.
 
 **Stack** (:func:`stack_use`): gcc's ``-fcallgraph-info=su`` gives each function's frame and
 the call edges; the deepest path from ``hm_step`` is the sum of the frames on it (no
@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from headmotion import compiled
-from headmotion.codegen.translate import LIBM, is_dispatcher
+from headmotion.codegen.translate import BOOL, LIBM, is_dispatcher
 
 
 @dataclass
@@ -223,8 +223,8 @@ class OperationCounter:
             args_cost = args_cost + self.expr_cost(k.value, frame)
         if is_dispatcher(target) and target is not compiled.bounded:
             return args_cost + self.function(target, node, frame)
-        if target in LIBM:
-            return args_cost + Cost(libm=1)
+        if target in LIBM:  # isfinite and isnan are classifications (macros in C), not calls
+            return args_cost + (Cost(comparisons=1) if LIBM[target][1] == BOOL else Cost(libm=1))
         if target in (min, max):
             return args_cost + Cost(comparisons=len(node.args) - 1)
         if target is abs:
