@@ -105,7 +105,7 @@ def test_cppcheck_finds_nothing(tmp_path: Path, paper_config: Config) -> None:
     assert CPPCHECK is not None, "HEADMOTION_REQUIRE_CPPCHECK=1 but cppcheck is not on PATH"
     write_export(generate(paper_config), tmp_path, paper_config)
     result = subprocess.run(
-        [CPPCHECK, *CPPCHECK_FLAGS, "headmotion_controller.c", "hm_replay.c"],
+        [CPPCHECK, *CPPCHECK_FLAGS, *sorted(p.name for p in tmp_path.glob("*.c"))],
         cwd=tmp_path,
         capture_output=True,
         text=True,

@@ -11,7 +11,7 @@
  * its SAMPLE until 0.9 Ts after the deadline (on time within late_margin Ts), run hm_step on
  * it, or on a missing sample. The run ends as the Python loop's does: the procedure finished
  * (and 0.5 s more), or the duration over (a RETRACT first when in contact), or the device gone.
- * With --realtime it asks for SCHED_FIFO 50 and mlockall, and says what it got. Everything is
+ * SIGINT and SIGTERM end it as its duration would. With --realtime it asks for SCHED_FIFO 50 and mlockall, and says what it got. Everything is
  * allocated before the device is opened: the loop itself allocates nothing. --log writes
  * every period's row (the fields of runtime.logs.LogRow, float64) from a fixed ring when the
  * run ends; --state the controller's final state vector (one value a line), from which
@@ -27,6 +27,7 @@
 #include <netinet/in.h>
 #include <poll.h>
 #include <sched.h>
+#include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -54,6 +55,15 @@ static double compute_ns[MAX_PERIODS];
 static double log_rows[MAX_PERIODS][LOG_FIELDS];
 static event events[MAX_EVENTS];
 static uint8_t answered[HM_SEQ_WINDOW];
+/* SIGINT or SIGTERM: the run ends as when its duration is over (a RETRACT first if in
+   contact), as `headmotion run` does on Ctrl-C */
+static volatile sig_atomic_t stop_requested = 0;
+
+static void on_signal(int signal_number)
+{
+    (void)signal_number;
+    stop_requested = 1;
+}
 
 typedef struct {
     int fd;
@@ -374,6 +384,8 @@ int main(int argc, char **argv)
         return fail("--device: cannot reach ", device);
     }
     l.last_seq = -1;
+    signal(SIGINT, on_signal);
+    signal(SIGTERM, on_signal);
     if (pair(&l, 0) != 0) {
         return 2;
     }
@@ -531,7 +543,7 @@ int main(int argc, char **argv)
                 break;
             }
         }
-        if (now >= stop_at && !ending) {
+        if ((now >= stop_at || stop_requested) && !ending) {
             ending = 3;
             end_at = now + (int64_t)(HM_RT_END_TIMEOUT_S * 1e9);
             if (hm_in_contact_step(out.procedure_step) || out.supervisor_mode == HM_MODE_ARMED) {

@@ -121,7 +121,7 @@ void hm_hkdf_sha256(const uint8_t *ikm, size_t ikm_n, const uint8_t *salt, size_
                     const uint8_t *info, size_t info_n, uint8_t *okm, size_t okm_n)
 {
     uint8_t prk[32];
-    uint8_t t[32];
+    uint8_t t[32] = {0};
     uint8_t message[32 + 256 + 1];
     size_t done = 0;
     size_t t_n = 0;
