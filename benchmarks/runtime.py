@@ -280,11 +280,20 @@ def measure_c_runtime(binary: Path, port: int, duration_s: float, realtime: bool
         if realtime:
             command.append("--realtime")
         with StealSampler() as steal:
+            started = time.monotonic()
             done = subprocess.run(command, capture_output=True, text=True, check=False)
         if done.returncode != 0:
             raise DeviceError(done.stderr.strip() or f"hm_rt exited {done.returncode}")
         result = json.loads(done.stdout)
         verdict = outcome.device_verdict(np.loadtxt(state_path), True)
+    # each timing-lost trip with the steal gaps (>= 10 ms on one CPU) within 100 ms of it;
+    # the device's clock starts at the pairing, a few ms after hm_rt started
+    trips = []
+    for event in result["events"]:
+        if event["new_alarms"] & sup.ALARM.timing_lost:
+            at = started + event["t_s"]
+            near = [gap for when, gap in steal.gaps if abs(when - at) <= 0.1]
+            trips.append({"t_s": event["t_s"], "steal_gaps_ms_within_100ms": near})
     periods = result["samples"] + result["missed"]
     return {
         "samples": result["samples"],
@@ -298,11 +307,11 @@ def measure_c_runtime(binary: Path, port: int, duration_s: float, realtime: bool
         "final_state": verdict.final_state,
         "success": verdict.success,
         "reason": verdict.reason,
-        "timing_lost": sum(
-            1 for event in result["events"] if event["new_alarms"] & sup.ALARM.timing_lost
-        ),
+        "timing_lost": len(trips),
         "realtime": result["realtime"],
         "steal_ms": {"total": steal.total_ms, "largest_gap": steal.max_gap_ms},
+        "timing_lost_events": trips,
+        "steal_gaps": len(steal.gaps),
     }
 
 
@@ -625,6 +634,19 @@ def print_report(results: dict[str, Any]) -> None:
                 f"{py_steal['largest_gap']:.0f} ms; timing-lost {runtime['timing_lost']}; "
                 f"final state {runtime['final_state']} ({runtime['reason']})"
             )
+        trips = c["timing_lost_events"]
+        if trips:
+            explained = sum(1 for trip in trips if trip["steal_gaps_ms_within_100ms"])
+            print(
+                f"  timing-lost trips: {len(trips)}, the first at {trips[0]['t_s']:.3f} s; "
+                f"{explained} of them within 100 ms of a steal gap >= 10 ms "
+                f"({c['steal_gaps']} such gaps in the run)"
+            )
+        c_sim = c.get("device_sim_summary") or {}
+        print(
+            f"  device-sim (C run): {c_sim.get('periods')} periods, {c_sim.get('command_misses')} "
+            "commands a whole period late"
+        )
         print("Targets (issue 19, C loop, --realtime)")
         for key, target in c["targets"].items():
             print(
@@ -692,6 +714,7 @@ class StealSampler:
         self.tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
         self.max_gap_ms = 0.0
         self.total_ms = 0.0
+        self.gaps: list[tuple[float, float]] = []  # (time.monotonic(), ms) of gaps >= 10 ms
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -708,6 +731,8 @@ class StealSampler:
             now = self._steal()
             gaps = [(b - a) * self.tick_s * 1e3 for a, b in zip(previous, now, strict=False)]
             self.max_gap_ms = max([self.max_gap_ms, *gaps])
+            if max(gaps, default=0.0) >= 10.0 and len(self.gaps) < 100_000:
+                self.gaps.append((time.monotonic(), max(gaps)))
             previous = now
         self.total_ms = (
             sum((b - a) for a, b in zip(first, previous, strict=False)) * self.tick_s * 1e3
