@@ -8,7 +8,8 @@ filter's order, the number of harmonics) is decided as it will be in that mode; 
 parameters, else its fixed bound) times its body; an early return taken for certain ends the
 count. The result is an upper bound over all inputs, per mode: arithmetic operations on
 values not known in advance (index arithmetic on known offsets is folded, as the compiler
-folds it), comparisons (``isfinite`` and ``isnan`` among them), libm calls, and loads and stores of the parameter and state vectors.
+folds it), comparisons (``isfinite`` and ``isnan`` among them), libm calls, and loads and
+stores of the parameter and state vectors.
 
 **Stack** (:func:`stack_use`): gcc's ``-fcallgraph-info=su`` gives each function's frame and
 the call edges; the deepest path from ``hm_step`` is the sum of the frames on it (no
