@@ -668,7 +668,12 @@ class ProcedureConfig(Section):
         0.2, "s", "assumption A12", "hold at full depth before release", ge=0.0
     )
     withdraw_speed_mm_s: float = param(
-        2.0, "mm/s", "assumption A12", "bounded speed of the withdrawal to the standoff", gt=0.0
+        8.0,
+        "mm/s",
+        "assumption A12",
+        "bounded speed of the withdrawal to the standoff: above the envelope's fastest head, "
+        "2 pi 0.5 Hz x 2 mm = 6.3 mm/s, which a position-controlled withdrawal must outrun",
+        gt=0.0,
     )
     position_tolerance_mm: float = param(
         0.005, "mm", "assumption A12", "how close the stage must come to a standoff target", gt=0
@@ -680,6 +685,20 @@ class ProcedureConfig(Section):
         2.0, "s", "assumption A14", "longest pause before the procedure aborts", gt=0.0
     )
     max_pauses: int = param(3, "-", "assumption A14", "pauses allowed before aborting", ge=0)
+    max_recoveries: int = param(
+        2,
+        "-",
+        "assumption A12c",
+        "re-touches after a force trip or a settle timeout before the incision (0: none)",
+        ge=0,
+    )
+    recovery_wait_s: float = param(
+        1.0,
+        "s",
+        "assumption A12c",
+        "wait off the membrane before a re-touch: past the envelope's slowest startle (0.3 s)",
+        gt=0.0,
+    )
     relative_motion_max_mm: float = param(
         0.05,
         "mm",

@@ -231,9 +231,10 @@ def test_release_then_withdraw_to_the_standoff(config) -> None:
     follow_setpoint_until(p, s, "RELEASE", config.cutter.in_tube_mm)
     assert step(p, s, position=0.1, cutter=config.cutter.home_mm) == "WITHDRAW"
     assert s[S.released] == 1.0 and s[S.control] == steps.POSITION_CONTROL
-    # 1.6 mm back to the standoff at 2 mm/s: the reference ramps 0.002 mm per sample
+    # 1.6 mm back to the standoff at 8 mm/s (faster than the envelope's fastest head, A12):
+    # the reference ramps 0.008 mm per sample
     step(p, s, position=0.1, cutter=config.cutter.home_mm)
-    assert s[S.reference] == pytest.approx(0.1 - 0.002)
+    assert s[S.reference] == pytest.approx(0.1 - 0.008)
     assert step(p, s, position=-1.5, cutter=config.cutter.home_mm) == "DONE"
     assert s[S.success] == 1.0
 

@@ -74,6 +74,10 @@ class ControllerState(NamedTuple):
 
 PARAMS, N_PARAMS = packed(ControllerParams)
 STATE, N_STATE = packed(ControllerState)
+RECOVERABLE_TRIPS = sup.ALARM.force_trip | sup.ALARM.procedure_fault
+"""The only trips a re-touch may follow: the force heading for the trip level, and the
+procedure's own abort; any alarm of the sensors, the encoder, the timing or the drive rules
+it out."""
 SAFE_DRIVE = 10
 """``drive`` in a safe state is ``SAFE_DRIVE + mode``; in normal operation it is the
 procedure's POSITION_CONTROL or COMPENSATION."""
@@ -366,6 +370,7 @@ def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
         if sup.rearm(s, alarms, SS):
             if step_before == steps.FAILED or step_before == steps.DONE:
                 steps.go(s, steps.IDLE, PS)
+                s[PS + P.restart] = 0.0  # an operator's re-arm starts a new procedure
             s[PS + P.control] = steps.POSITION_CONTROL
             s[PS + P.reference] = s[SS + S.position]
     elif request == sup.REQUEST_START and step_before == steps.IDLE:
@@ -417,6 +422,22 @@ def controller_sample(p: NDArray[np.float64], s: NDArray[np.float64]) -> float:
         s[SS + S.latched] = int(s[SS + S.latched]) | alarms
         sup.enter_safe_state(s, sup.DISABLE, sup.ALARM.retract_timeout, SS)
         mode = sup.DISABLE
+    if mode == sup.RETRACT:
+        # recovery before the incision: once the retract is done and the tube off the
+        # membrane, wait, re-arm and touch again from initial_gap_mm behind where the contact
+        # ended; only after the force trip or the procedure's own abort
+        latched = int(s[SS + S.latched])
+        recoverable = latched & sup.TRIPS & ~RECOVERABLE_TRIPS == 0
+        retracted = s[SS + S.retract_reference] <= s[SS + S.retract_target]
+        off_membrane = retracted and known and tared < p[SP + sup.PARAMS.contact_min]
+        if steps.recovery_due(p, s, recoverable, off_membrane, PP, PS) and sup.rearm(s, alarms, SS):
+            standoff = (
+                s[SS + S.retract_target]
+                + p[SP + sup.PARAMS.retract_distance]
+                - p[PP + steps.PARAMS.withdraw_distance]
+            )
+            steps.restart(s, s[SS + S.position], standoff, PS)
+            mode = sup.ARMED
 
     # 5. the command: decide how the cascade is driven, then step it once
     command = s[SS + S.command]

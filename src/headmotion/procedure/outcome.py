@@ -68,7 +68,8 @@ def finished(s: NDArray[np.float64]) -> bool:
     Returns
     -------
     bool
-        True once DONE or FAILED, unless a RETRACT is still short of its target.
+        True once DONE or FAILED, unless a RETRACT is still short of its target or a
+        re-touch is to follow it.
     """
     step = int(s[STATE.procedure + steps.STATE.step])
     if step != steps.DONE and step != steps.FAILED:
@@ -77,6 +78,8 @@ def finished(s: NDArray[np.float64]) -> bool:
     if sup.stopping(s, supervisor):  # DISABLE's open-loop retract is still under way
         return False
     if int(s[supervisor + sup.STATE.mode]) == sup.RETRACT:
+        if s[STATE.procedure + steps.STATE.recovery] == steps.RECOVERY_PENDING:
+            return False  # a re-touch is to follow (procedure.max_recoveries)
         reference = s[supervisor + sup.STATE.retract_reference]
         return reference <= s[supervisor + sup.STATE.retract_target]
     return True

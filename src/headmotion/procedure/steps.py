@@ -97,6 +97,13 @@ STATE_NAMES = (
 STEP_LETTERS = ("", "a", "a", "a", "b", "b", "c", "d", "d", "e", "e", "", "", "")
 """The paper's step (a)-(e) of each state; PAUSED counts as the step it interrupted."""
 
+# a recovery's course, once the supervisor holds a safe state
+RECOVERY_UNDECIDED = 0
+RECOVERY_PENDING = 1
+RECOVERY_DECLINED = 2
+RECOVERABLE_REASONS = (10, 5)
+"""A supervisor stop (REASON_SAFETY) or a settle timeout (REASON_NOT_SETTLED)."""
+
 # how the cascade is driven
 POSITION_CONTROL = 0
 COMPENSATION = 1
@@ -170,6 +177,8 @@ class ProcedureParams(NamedTuple):
     resume_dwell: int = 1
     pause_timeout: int = 1
     max_pauses: int = 1
+    max_recoveries: int = 1  # re-touches allowed before the incision
+    recovery_wait: int = 1  # samples off the membrane before a re-touch
     relative_motion_max: int = 1
     force_min: int = 1
     force_max: int = 1
@@ -212,6 +221,11 @@ class ProcedureState(NamedTuple):
     violation: int = 1  # the device's own success criteria were broken in (c)-(d)
     start_requested: int = 1
     held: int = 1  # hold-force: the dwell has completed once
+    incised: int = 1  # 1 once (c) began: no re-touch from then on
+    recoveries: int = 1  # re-touches made
+    recovery: int = 1  # RECOVERY_UNDECIDED, _PENDING or _DECLINED while the device is safe
+    recovery_waited: int = 1  # samples waited off the membrane
+    restart: int = 1  # 1: the next start is a re-touch (the clock and the count go on)
 
 
 PARAMS, N_PARAMS = packed(ProcedureParams)
@@ -278,6 +292,8 @@ class Procedure:
             "resume_dwell": samples(pr.resume_dwell_s),
             "pause_timeout": samples(pr.pause_timeout_s),
             "max_pauses": pr.max_pauses,
+            "max_recoveries": pr.max_recoveries,
+            "recovery_wait": samples(pr.recovery_wait_s),
             "relative_motion_max": pr.relative_motion_max_mm,
             "force_min": pr.contact_force_min_n,
             "force_max": pr.contact_force_max_n,
@@ -516,9 +532,17 @@ def procedure_step(
         s[s_at + STATE.control] = POSITION_CONTROL
         if p[p_at + PARAMS.auto_start] != 0.0 or s[s_at + STATE.start_requested] != 0.0:
             s[s_at + STATE.start_requested] = 0.0
-            s[s_at + STATE.standoff] = position
+            if s[s_at + STATE.restart] != 0.0:
+                # a re-touch: its standoff was set by the recovery; the clock runs on
+                s[s_at + STATE.restart] = 0.0
+            else:
+                s[s_at + STATE.standoff] = position
+                s[s_at + STATE.elapsed] = 0.0
+                s[s_at + STATE.recoveries] = 0.0
             s[s_at + STATE.reference] = position
-            s[s_at + STATE.elapsed] = 0.0
+            s[s_at + STATE.incised] = 0.0
+            s[s_at + STATE.recovery] = RECOVERY_UNDECIDED
+            s[s_at + STATE.recovery_waited] = 0.0
             s[s_at + STATE.pauses] = 0.0
             s[s_at + STATE.violation] = 0.0
             s[s_at + STATE.held] = 0.0
@@ -530,7 +554,14 @@ def procedure_step(
             s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_in_tube]
             go(s, STANDOFF, s_at)
     elif step == STANDOFF:
-        if elapsed >= p[p_at + PARAMS.standoff_settle]:
+        # a re-touch first moves to its standoff at the approach speed (the first start is
+        # there already)
+        s[s_at + STATE.reference] = ramp(
+            s[s_at + STATE.reference], s[s_at + STATE.standoff], p[p_at + PARAMS.approach_step]
+        )
+        if s[s_at + STATE.reference] != s[s_at + STATE.standoff]:
+            s[s_at + STATE.samples] = 0.0
+        elif elapsed >= p[p_at + PARAMS.standoff_settle]:
             s[s_at + STATE.sum_force] = 0.0
             s[s_at + STATE.sum_force_sq] = 0.0
             go(s, SELF_TEST_FORCE, s_at)
@@ -651,6 +682,7 @@ def procedure_step(
 
     step = int(s[s_at + STATE.step])
     if engaged_step(step):
+        s[s_at + STATE.incised] = 1.0
         # the tube's motion on the membrane, as the nominal membrane turns the force error
         # into it; x - d_hat would carry the Q-filter's lag (50 um at 0.2 Hz, Table 1)
         relative = (force - s[s_at + STATE.setpoint]) / p[p_at + PARAMS.stiffness]
@@ -766,3 +798,84 @@ def pause(
     go(s, PAUSED, s_at)
     s[s_at + STATE.resume_phase] = phase
     s[s_at + STATE.cutter_target] = p[p_at + PARAMS.cutter_in_tube]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def recovery_due(
+    p: NDArray[np.float64],
+    s: NDArray[np.float64],
+    cause_recoverable: bool,
+    off_membrane: bool,
+    p_at: int = 0,
+    s_at: int = 0,
+) -> bool:
+    """While the supervisor retracts: whether it is time to re-arm and touch again.
+
+    A recovery is decided once, on the first sample of the safe state: only before the
+    incision, within ``max_recoveries``, for a supervisor stop or a settle timeout, and only
+    when the caller finds the cause recoverable (the force trip or the procedure's own abort,
+    nothing of the sensors, the encoder, the timing or the drive). It then waits
+    ``recovery_wait`` samples off the membrane, counted only while the retract is done and
+    the force is known and below contact. After the incision there is no re-entry.
+
+    Parameters
+    ----------
+    p, s
+        Vectors holding the procedure's parameters (:class:`ProcedureParams`) and state
+        (:class:`ProcedureState`); the recovery's fields are updated.
+    cause_recoverable
+        Whether every trip latched since arming is one a re-touch may follow.
+    off_membrane
+        The retract has reached its target and the force is known and below contact.
+    p_at, s_at
+        Where the procedure lies inside larger parameter and state vectors.
+
+    Returns
+    -------
+    bool
+        True on the sample the device should re-arm.
+    """
+    course = s[s_at + STATE.recovery]
+    if course == RECOVERY_UNDECIDED:
+        reason = int(s[s_at + STATE.reason])
+        allowed = (
+            s[s_at + STATE.incised] == 0.0
+            and s[s_at + STATE.recoveries] < p[p_at + PARAMS.max_recoveries]
+            and (reason == RECOVERABLE_REASONS[0] or reason == RECOVERABLE_REASONS[1])
+        )
+        course = RECOVERY_PENDING if allowed else RECOVERY_DECLINED
+        s[s_at + STATE.recovery_waited] = 0.0
+    if course == RECOVERY_PENDING and not cause_recoverable:
+        course = RECOVERY_DECLINED  # a fault of its own came on top: stay safe
+    s[s_at + STATE.recovery] = course
+    if course != RECOVERY_PENDING:
+        return False
+    if not off_membrane:
+        s[s_at + STATE.recovery_waited] = 0.0
+        return False
+    s[s_at + STATE.recovery_waited] += 1.0
+    return s[s_at + STATE.recovery_waited] >= p[p_at + PARAMS.recovery_wait]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def restart(s: NDArray[np.float64], position: float, standoff: float, s_at: int = 0) -> None:
+    """Start a re-touch from IDLE: its standoff, the count, the clock running on.
+
+    Parameters
+    ----------
+    s
+        A vector holding the procedure's state (:class:`ProcedureState`), written.
+    position
+        The stage's position now, mm: the reference starts there.
+    standoff
+        Where the re-touch's self-test and approach start, mm.
+    s_at
+        Where the procedure lies in it.
+    """
+    s[s_at + STATE.recoveries] += 1.0
+    s[s_at + STATE.restart] = 1.0
+    s[s_at + STATE.start_requested] = 1.0
+    s[s_at + STATE.standoff] = standoff
+    s[s_at + STATE.control] = POSITION_CONTROL
+    s[s_at + STATE.reference] = position
+    go(s, IDLE, s_at)
