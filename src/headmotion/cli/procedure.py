@@ -38,17 +38,19 @@ WithOption = Annotated[
 ]
 
 
-def compensation_mode(text: str, allow_none: bool = False) -> Mode:
-    """``--mode``: a mode that holds a contact force (or any mode, with ``allow_none``)."""
+BEST = "best"
+"""``--mode best``: the configured ``procedure.recommended_mode``."""
+
+
+def compensation_mode(text: str, allow_none: bool = False, with_best: bool = False) -> Mode:
+    """``--mode``: a mode that holds a contact force (or any mode, with ``allow_none``);
+    ``with_best`` lists ``best`` among the allowed where the command resolves it."""
     allowed = tuple(m.label for m in Mode) if allow_none else PROCEDURE_MODES
     if text not in allowed:
         need = "unknown mode " if allow_none else "the procedure needs a compensation mode "
-        raise UserError(f"--mode {text!r}: {need}(allowed: {', '.join(allowed)})")
+        listed = (*allowed, BEST) if with_best else allowed
+        raise UserError(f"--mode {text!r}: {need}(allowed: {', '.join(listed)})")
     return Mode.parse(text)
-
-
-BEST = "best"
-"""``--mode best``: the configured ``procedure.recommended_mode``."""
 
 
 def resolve_mode(text: str, settings: Config, allow_none: bool = False) -> Mode:
@@ -74,7 +76,7 @@ def resolve_mode(text: str, settings: Config, allow_none: bool = False) -> Mode:
         For an unknown mode, or a recommended mode that is none of the procedure's.
     """
     if text != BEST:
-        return compensation_mode(text, allow_none)
+        return compensation_mode(text, allow_none, with_best=True)
     recommended = settings.procedure.recommended_mode
     if recommended not in PROCEDURE_MODES:
         raise UserError(
@@ -87,7 +89,7 @@ def resolve_mode(text: str, settings: Config, allow_none: bool = False) -> Mode:
 def check_mode_text(text: str, allow_none: bool = False) -> None:
     """Reject a bad ``--mode`` before any config is read (``best`` is resolved later)."""
     if text != BEST:
-        compensation_mode(text, allow_none)
+        compensation_mode(text, allow_none, with_best=True)
 
 
 def count_option(option: str, text: str, low: int = 1) -> int:

@@ -841,7 +841,7 @@ def recovery_due(
         allowed = (
             s[s_at + STATE.incised] == 0.0
             and s[s_at + STATE.recoveries] < p[p_at + PARAMS.max_recoveries]
-            and (reason == RECOVERABLE_REASONS[0] or reason == RECOVERABLE_REASONS[1])
+            and (reason == REASON_SAFETY or reason == REASON_NOT_SETTLED)  # RECOVERABLE_REASONS
         )
         course = RECOVERY_PENDING if allowed else RECOVERY_DECLINED
         s[s_at + STATE.recovery_waited] = 0.0
