@@ -20,6 +20,7 @@ from headmotion.codegen import verify as check
 from headmotion.codegen.export import EXPORTED_MODES, generate, write_export
 from headmotion.config import FAULT_KINDS, Config
 from headmotion.control.cascade import Mode
+from headmotion.experiments.faults import NOMINAL_KINDS
 from headmotion.procedure import steps
 from headmotion.procedure import supervisor as sup
 from tests.cli.test_paper import assert_user_error, run
@@ -96,8 +97,15 @@ def test_the_conditions_reach_the_whole_procedure_and_every_fault(
         assert {steps.SETTLE, steps.MYRINGOTOMY, steps.INSERTION, steps.WITHDRAW} <= set(
             whole.steps_visited
         )
-        faulted = runs["faults-1"].alarms_raised | runs["faults-2"].alarms_raised
-        for kind in FAULT_KINDS:
+        fault_runs = [c for name, c in runs.items() if name.startswith("faults-")]
+        assert len(fault_runs) == -(-len(FAULT_KINDS) // check.FAULTS_PER_RUN)
+        faulted = 0
+        for fault_run in fault_runs:
+            faulted |= fault_run.alarms_raised
+        # issue 7's kinds raise their alarm at the default magnitudes; issue 16's slow ones
+        # (gain, drift, encoder scale and drift) need not within a sixth of the run, so they
+        # are injected and compared, not counted on to alarm
+        for kind in NOMINAL_KINDS:
             assert faulted & sup.DETECTED_BY[kind], (mode, kind)
         modes = set(runs["faults-1"].modes_visited) | set(runs["faults-2"].modes_visited)
         assert {sup.ARMED, sup.HOLD, sup.RETRACT} <= modes, mode

@@ -150,6 +150,10 @@ class Scenario:
     requests: tuple[tuple[float, int], ...]  # (time s, supervisor.REQUEST_*)
 
 
+FAULTS_PER_RUN = 5
+"""Fault kinds per run: each at its own sixth of the run, so every kind fits in any duration."""
+
+
 def scenarios(duration_s: float) -> list[Scenario]:
     """The conditions of the check (see the module's docstring).
 
@@ -166,7 +170,8 @@ def scenarios(duration_s: float) -> list[Scenario]:
     every = duration_s / 6.0
     runs = [Scenario("procedure", (), ())]
     kinds = list(FAULT_KINDS)
-    for number, group in enumerate((kinds[:5], kinds[5:]), start=1):
+    groups = [kinds[at : at + FAULTS_PER_RUN] for at in range(0, len(kinds), FAULTS_PER_RUN)]
+    for number, group in enumerate(groups, start=1):
         times = [every * (i + 0.6) for i in range(len(group))]
         specs = tuple(f"{kind}@{t:.3f}" for kind, t in zip(group, times, strict=True))
         requests = [(t + 0.3 * every, sup.REQUEST_REARM) for t in times]
