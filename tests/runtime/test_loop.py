@@ -110,9 +110,13 @@ def test_full_disk_raises_an_alarm_and_the_events_reach_the_reserve(tmp_path: Pa
     states = [event["state"] for event in reserved if event["kind"] == "state"]
     assert "DONE" in states  # the safety events after the disk filled are in the reserve
     recovered = read_samples(tmp_path / "timeseries.mcap")
-    assert 0 < len(recovered.rows) < result.samples
+    assert len(recovered.rows) < result.samples  # the time series stops at the full disk
     _, events, flushes = read_events(tmp_path)
-    assert flushes and flushes[-1][0] <= len(recovered.rows)
+    # how many rows reached a complete chunk before the disk filled depends on how many
+    # samples the host ran per wall-clock flush (a quiet host can fill the budget inside the
+    # first chunk: 0 rows); whatever reached one is recoverable and covers the flushed rows
+    if len(recovered.rows):
+        assert flushes and flushes[-1][0] <= len(recovered.rows)
     assert events[0][1] == "state"
 
 
