@@ -160,6 +160,18 @@ def windows(config, baseline):
     }
 
 
+def nominal_magnitude(config, kind: str, size: float, negative: bool) -> float:
+    """A magnitude at ``size`` (0-1) across the kind's ``[faults]`` range: whole samples for
+    counts, negative when asked where the kind has a sign."""
+    low, high = config.faults.magnitude_range(kind)
+    magnitude = low + size * (high - low)
+    if kind in COUNT_KINDS:
+        magnitude = float(round(magnitude))
+    if kind in SIGNED_KINDS and negative:
+        magnitude = -magnitude
+    return magnitude
+
+
 @settings(
     max_examples=120,
     deadline=None,
@@ -180,12 +192,7 @@ def test_injected_faults_are_detected_and_end_safe(
     """Issue 7's kinds over their nominal ranges (issue 16's kinds: the next test)."""
     window = windows[(kind, step)]
     assume(window is not None)
-    low, high = config.faults.magnitude_range(kind)
-    magnitude = low + size * (high - low)
-    if kind in COUNT_KINDS:
-        magnitude = float(round(magnitude))
-    if kind in SIGNED_KINDS and negative:
-        magnitude = -magnitude
+    magnitude = nominal_magnitude(config, kind, size, negative)
     rise_s = 0.0
     if kind == "startle":
         rise_low, rise_high = config.faults.startle_rise_s
@@ -237,12 +244,7 @@ def test_issue_16_kinds_are_bounded_and_end_safe(
     report (their slow checks have budgets of up to 1 s)."""
     window = windows[(kind, step)]
     assume(window is not None)
-    low, high = config.faults.magnitude_range(kind)
-    magnitude = low + size * (high - low)
-    if kind in COUNT_KINDS:
-        magnitude = float(round(magnitude))
-    if kind in SIGNED_KINDS and negative:
-        magnitude = -magnitude
+    magnitude = nominal_magnitude(config, kind, size, negative)
     start, end = window
     fault = Fault(kind, start + when * (end - start), magnitude, 0.0)
     measure = HARDWARE_MEASURE.get(kind)
