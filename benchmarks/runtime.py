@@ -535,6 +535,18 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             "device_unknown_peer": (summary or {}).get("packets", {}).get("unknown_peer"),
             "on_time_percent": 100.0 * on_time / runtime["periods"] if runtime["periods"] else None,
             "watchdog_tripped": (summary or {}).get("watchdog_tripped"),
+            # the watchdog trips once the runtime stops commanding at the end of every run;
+            # when (device-sim's clock, from the pairing) and how long after the last command
+            # says whether it tripped in the run: the flood is over 1 + flood_s s in
+            "watchdog_trips": [
+                {"t_s": event["t_s"], "since_command_ms": event["since_command_ms"]}
+                for event in sim["events"]
+                if event.get("event") == "watchdog"
+            ],
+            "watchdog_tripped_before_the_end": any(
+                event.get("event") == "watchdog" and event["t_s"] < args.duration - 1.0
+                for event in sim["events"]
+            ),
         }
     return {
         "duration_s": args.duration,
@@ -671,11 +683,13 @@ def print_report(results: dict[str, Any]) -> None:
         )
     if results.get("flood"):
         f = results["flood"]
+        trips = ", ".join(f"{trip['t_s']:.2f} s" for trip in f["watchdog_trips"])
         print(
             f"Flood: {f['sent']} stranger datagrams in {f['seconds']:g} s at {f['rate']:g}/s to "
             f"device-sim's port; device-sim counted {f['device_unknown_peer']} unknown_peer; "
             f"on-time answers {f['on_time_percent']:.2f} % of the periods (target ≥ 99 %); "
-            f"watchdog tripped: {f['watchdog_tripped']}"
+            f"watchdog tripped before the run's end: {f['watchdog_tripped_before_the_end']} "
+            f"(trips at {trips or 'none'})"
         )
     if c is not None:
         print()

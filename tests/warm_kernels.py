@@ -26,14 +26,21 @@ def dispatchers(group: str) -> list[Any]:
         from headmotion.sim.procedure import run_procedure
 
         return [run_procedure, controller_sample, plant_period]
+    if group == "codegen":
+        from headmotion.codegen.verify import record
+
+        return [record]
     from headmotion.sim.kernel import run_batch, run_scenario
     from headmotion.sim.procedure import run_procedure_batch
 
     return [run_procedure_batch, run_scenario, run_batch]
 
 
-GROUPS = ("procedure", "batch")
-"""Two groups of about the same compile time (2-3 minutes each, cold, on 2 cores)."""
+GROUPS = ("procedure", "batch", "codegen")
+"""The procedure and batch groups take about the same compile time (2-3 minutes each, cold, on
+2 cores); the C export's check loop (``codegen.verify.record``, the controller and the rig
+inlined again) about half that, and two of its tests in two workers used to compile it at
+once."""
 
 
 def cold_groups() -> list[str]:
@@ -61,6 +68,11 @@ def warm(group: str) -> None:
         device = SimDevice(config, motion)
         device.open()
         device.read(0)  # the rig's period
+        return
+    if group == "codegen":
+        from headmotion.codegen.verify import record_scenario, scenarios
+
+        record_scenario(config, Mode.FORCE_DOB, scenarios(0.1)[0], 0.1)
         return
     from headmotion.cli import main
     from headmotion.sim.procedure import ProcedureScenario, run_procedures

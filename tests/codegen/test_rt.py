@@ -15,9 +15,10 @@ import pytest
 
 from headmotion.codegen.export import generate, write_export
 from headmotion.codegen.verify import make
-from headmotion.config import Config
+from headmotion.config import Config, with_overrides
 from headmotion.control.cascade import Mode
-from headmotion.procedure import outcome
+from headmotion.procedure import outcome, steps
+from headmotion.procedure.controller import STATE
 from tests.cli.test_paper import assert_user_error
 from tests.runtime.conftest import DeviceSimProcess
 
@@ -82,6 +83,39 @@ def test_pairs_and_every_command_is_taken(hm_rt: Path, tmp_path: Path, keyed: bo
     # the final state is a controller state the outcome function reads
     verdict = outcome.device_verdict(np.loadtxt(state), True)
     assert verdict.final_state
+
+
+def test_a_hold_longer_than_the_procedure_limit_is_not_a_timeout(
+    tmp_path: Path, paper_config: Config
+) -> None:
+    """As the Python loop's ``held_config``: with ``--hold-force`` the whole-run limit covers
+    the hold and its retract. Exported with a 0.5 s ``procedure.timeout_s``, a 1.5 s hold
+    never fails on it (a host that misses deadlines may end it otherwise, never so)."""
+    short = with_overrides(paper_config, {"procedure": {"timeout_s": 0.5}})
+    folder = tmp_path / "c"
+    write_export(generate(short, (Mode.FORCE_DOB,)), folder, short)
+    make(folder, "hm_rt")
+    sim = DeviceSimProcess([])
+    try:
+        state = tmp_path / "state.txt"
+        done = run_rt(
+            folder / "hm_rt",
+            "--device",
+            sim.url,
+            "--hold-force",
+            "--duration",
+            "1.5",
+            "--state",
+            str(state),
+        )
+        sim.stop()
+    finally:
+        if sim.process.poll() is None:
+            sim.process.kill()
+            sim.process.wait()
+    assert done.returncode == 0, done.stderr
+    procedure = np.loadtxt(state)[STATE.procedure : STATE.procedure + steps.N_STATE]
+    assert int(procedure[steps.STATE.reason]) != steps.REASON_TIMEOUT
 
 
 def test_a_refused_pairing_is_one_line(hm_rt: Path) -> None:

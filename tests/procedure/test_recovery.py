@@ -152,4 +152,5 @@ def test_a_sensor_fault_on_top_rules_it_out(config) -> None:
     assert c.procedure_s[steps.STATE.recovery] == steps.RECOVERY_PENDING
     unload(c, j, 5, force_valid=False)  # force-lost: the force is unknown
     assert c.procedure_s[steps.STATE.recovery] == steps.RECOVERY_DECLINED
-    assert unload(c, j + 5, 2500) == [("FAILED", "RETRACT")]
+    # no recovery; and with the force unknown the finished retract ends in the controlled stop
+    assert unload(c, j + 5, 2500) == [("FAILED", "RETRACT"), ("FAILED", "DISABLE")]

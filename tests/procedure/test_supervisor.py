@@ -293,6 +293,30 @@ def test_retract_gives_up_only_when_disabling_is_better(config, blocks) -> None:
     assert sup.retract_timed_out(p, s, in_contact=True)
 
 
+def test_a_finished_retract_with_the_force_unknown_ends_in_the_controlled_stop(
+    config, blocks
+) -> None:
+    """With the force unknown, a retract that reached its target holds the stage on the encoder
+    alone; an encoder drifting toward the device would make that hold creep into the membrane
+    unseen (issue 16: a drift of -1.6 mm/s and a 6-sample dropout pressed 29 N), so it ends
+    in the controlled stop. With the force known, a finished retract stays, ready to recover."""
+    p, s = blocks
+    sup.screen_position(p, s, 0.50, True, TS)
+    s[S.latched] = ALARM.force_lost
+    assert not sup.retract_timed_out(p, s, in_contact=False)  # the trip's sample: not begun
+    distance = config.supervisor.retract_distance_mm
+    steps_back = round(distance / (config.supervisor.retract_speed_mm_s * TS))
+    for _ in range(steps_back - 2):
+        sup.retract_reference(p, s, 0.5, False)
+    assert not sup.retract_timed_out(p, s, in_contact=False)  # still on its way back
+    for _ in range(4):
+        sup.retract_reference(p, s, 0.5, False)
+    assert s[S.retract_reference] == pytest.approx(0.50 - distance)
+    assert sup.retract_timed_out(p, s, in_contact=False)
+    s[S.latched] = ALARM.force_trip  # the force known: the finished retract holds
+    assert not sup.retract_timed_out(p, s, in_contact=False)
+
+
 def test_a_retract_at_the_end_of_travel_still_touching_stops_open_loop(config, blocks) -> None:
     """A drifting encoder: the reading has backed the reference to the end of the travel
     (10 mm behind 0) while the force still says the membrane, which no head of the envelope

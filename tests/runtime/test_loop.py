@@ -110,13 +110,13 @@ def test_full_disk_raises_an_alarm_and_the_events_reach_the_reserve(tmp_path: Pa
     states = [event["state"] for event in reserved if event["kind"] == "state"]
     assert "DONE" in states  # the safety events after the disk filled are in the reserve
     recovered = read_samples(tmp_path / "timeseries.mcap")
-    assert len(recovered.rows) < result.samples  # the time series stops at the full disk
+    # the time series stops at the full disk; a chunk is closed every flush period of the
+    # samples' own time however fast the lock-step run goes, so the chunks closed before the
+    # budget ran out are whole on disk, whatever the host's speed
+    flush_rows = round(0.02 / config.simulation.control_period_s)
+    assert flush_rows <= len(recovered.rows) < result.samples
     _, events, flushes = read_events(tmp_path)
-    # how many rows reached a complete chunk before the disk filled depends on how many
-    # samples the host ran per wall-clock flush (a quiet host can fill the budget inside the
-    # first chunk: 0 rows); whatever reached one is recoverable and covers the flushed rows
-    if len(recovered.rows):
-        assert flushes and flushes[-1][0] <= len(recovered.rows)
+    assert flushes and flushes[-1][0] <= len(recovered.rows)
     assert events[0][1] == "state"
 
 

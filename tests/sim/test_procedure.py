@@ -119,7 +119,9 @@ def test_a_lasting_bias_retracts_at_the_bounded_speed(config, motion, baseline) 
     result = simulate_procedure(
         config, Mode.FORCE_DOB, motion, [Fault("force-bias", at, 0.05)], record=True
     )
-    assert result.final_state == "RETRACT"
+    # the force unknown: the retract backs away on the encoder, then the controlled stop
+    # (holding on the encoder alone is no safer than the unpowered stage)
+    assert result.final_state == "DISABLE"
     assert "force-step" in result.cause
     x = result.column("x_mm")
     speed = np.max(np.abs(np.diff(x))) / config.simulation.control_period_s

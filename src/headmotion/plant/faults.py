@@ -502,6 +502,34 @@ def stage_stalled(p: NDArray[np.float64], k: int, p_at: int = 0) -> bool:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def force_sensor_kind(kind: int) -> bool:
+    """Whether fault ``kind`` corrupts only the force sensor's readings.
+
+    Parameters
+    ----------
+    kind
+        A fault kind's code.
+
+    Returns
+    -------
+    bool
+        True for the kinds of the force-sensor rows of docs/hazards.md.
+    """
+    return (
+        kind == NAN
+        or kind == INF
+        or kind == SPIKE
+        or kind == STUCK
+        or kind == DROPOUT
+        or kind == FORCE_BIAS
+        or kind == GAIN
+        or kind == DRIFT
+        or kind == STUCK_NOISY
+        or kind == NOISE
+    )
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def late_steps(p: NDArray[np.float64], k: int, period: float, p_at: int = 0) -> int:
     """How many control periods the controller's sample at step ``k`` is late.
 

@@ -1147,13 +1147,18 @@ def retract_reference(
 def retract_timed_out(
     p: NDArray[np.float64], s: NDArray[np.float64], in_contact: bool, p_at: int = 0, s_at: int = 0
 ) -> bool:
-    """RETRACT has run its time short of its target, and disabling is the better choice.
+    """RETRACT has run its time short of its target, or has nothing left to do, and disabling
+    is the better choice.
 
     While the force is known and the tube is still on the membrane, RETRACT goes on trying
     (a stalled drive may recover): an unpowered USM holds, so disabling it against a head
     that moves would be worse. Unless the retract has reached the end of the travel by the
     encoder while the force still says the membrane: then the encoder is wrong, and the
-    controlled stop (open loop) is the way back.
+    controlled stop (open loop) is the way back. With the force unknown, a retract that has
+    reached its target by the encoder ends in the controlled stop too: holding a position on
+    the encoder alone is no safer than the unpowered USM's hold, and an encoder that drifts
+    toward the device would make the hold creep into a membrane no reading can see (issue 16's
+    drift-plus-dropout runs: 6 to 29 N over the next 10 s).
 
     Parameters
     ----------
@@ -1177,7 +1182,9 @@ def retract_timed_out(
         # the encoder is wrong (a drift toward the device) and the stage, held by it, creeps
         # in; only the controlled stop, open loop, backs it away
         return not unfinished and s[s_at + STATE.retract_target] <= p[p_at + PARAMS.travel_min]
-    return unfinished and s[s_at + STATE.retract_elapsed] >= p[p_at + PARAMS.retract_timeout]
+    if not unfinished:  # (before its first sample the retract has no reference yet)
+        return s[s_at + STATE.retract_started] != 0.0 and not force_known(s, s_at)
+    return s[s_at + STATE.retract_elapsed] >= p[p_at + PARAMS.retract_timeout]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -1245,13 +1252,14 @@ def rearm(s: NDArray[np.float64], blocking: int, s_at: int = 0) -> bool:
 DETECTED_BY: dict[str, int] = {
     "nan": ALARM.force_nonfinite,
     "inf": ALARM.force_nonfinite,
-    "spike": ALARM.force_outlier | ALARM.force_step | ALARM.force_range,
+    # a reading that steps down below zero shows as a pull, which no membrane gives
+    "spike": ALARM.force_outlier | ALARM.force_step | ALARM.force_range | ALARM.force_negative,
     "stuck": ALARM.force_stuck,
     "dropout": ALARM.force_missing,
     "encoder-jump": ALARM.encoder_jump,
     "overrun": ALARM.overrun,
     "stall": ALARM.stall,
-    "force-bias": ALARM.force_outlier | ALARM.force_step | ALARM.force_range,
+    "force-bias": ALARM.force_outlier | ALARM.force_step | ALARM.force_range | ALARM.force_negative,
     # a startle away from the device separates the tube at once: the force steps to zero
     "startle": ALARM.motion_excess
     | ALARM.force_trip

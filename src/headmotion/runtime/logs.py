@@ -304,26 +304,32 @@ class RunLog:
         while not self._stop.is_set():
             # on a fixed schedule, whatever the event rate: rows are encoded in between
             self._stop.wait(max(min(next_flush - time.monotonic(), 0.01), 0.0))
-            self._drain_rows()
-            # every flush_s of wall time, and every flush_s of the samples' own time (a
-            # lock-step run goes faster than the wall clock): the loss is bounded in both
-            ahead = self.written - self.flushed >= self._flush_rows
-            if time.monotonic() >= next_flush or ahead:
+            # every flush_s of the samples' own time, however far behind the writer is (a
+            # lock-step run goes faster than the wall clock, and one drain must not write more
+            # than a chunk's worth before it is closed), and every flush_s of wall time: the
+            # loss is bounded in both
+            while self._drain_rows(self.flushed + self._flush_rows):
+                self._flush()
+            if time.monotonic() >= next_flush:
                 self._flush()
                 next_flush = max(next_flush + self._flush_s, time.monotonic())
-        self._drain_rows()
+        while self._drain_rows(self.flushed + self._flush_rows):
+            self._flush()
         self._flush()
 
-    def _drain_rows(self) -> None:
+    def _drain_rows(self, limit: int) -> bool:
+        """Encode the rows from ``written`` up to ``limit`` (or the head); whether a whole
+        flush's worth is now waiting to be closed."""
         head = self.head
         if head - self.written > len(self.ring):
             self.overflow += head - self.written - len(self.ring)
             self.written = head - len(self.ring)
         if self.disk_full:
             self.written = head
-            return
+            return False
+        end = min(head, max(limit, self.written))
         try:
-            while self.written < head:
+            while self.written < end:
                 row = self.ring[self.written % len(self.ring)]
                 stamp = max(round(float(row[ROW.t_s]) * 1e9), 0)
                 self._writer.add_message(
@@ -336,6 +342,8 @@ class RunLog:
                 self.written += 1
         except OSError as exc:
             self._disk_full(exc)
+            return False
+        return self.written - self.flushed >= self._flush_rows
 
     def _flush(self) -> None:
         """Close the chunk in progress and fsync it; then the events and the flush's row, in

@@ -263,6 +263,7 @@ def run_procedure(
         # before this sample: a step shows only against readings before it
         history = cs[SUPERVISOR + sup.STATE.history]
         position_seen = cs[SUPERVISOR + sup.STATE.position_seen] != 0.0
+        force_trusted = sup.force_known(cs, SUPERVISOR)
         if sampled:
             period = (k - last_sample) * ts  # the device's clock: one period before step 0
             last_sample = k
@@ -302,7 +303,12 @@ def run_procedure(
                 kind = int(plant_p[slot + faults.SLOT.kind])
                 seen = True
                 seen_at = k
-                if kind == faults.STALL:
+                if faults.force_sensor_kind(kind) and not force_trusted:
+                    # the supervisor already distrusts the force (an earlier fault): a reading
+                    # that goes wrong now changes nothing it does, and has nothing to show
+                    detections[i, DETECTION.observable] = NEVER
+                    seen = False
+                elif kind == faults.STALL:
                     # a stalled stage shows only once driven beyond breakaway as long as the
                     # stall detector needs: shorter, it looks like stiction
                     drive = abs(cs[SUPERVISOR + sup.STATE.command])  # as guarded: before a trip

@@ -360,6 +360,14 @@ int main(int argc, char **argv)
     }
     memcpy(&p, chosen, sizeof p);
     p.v[HM_P_PROCEDURE_HOLD_FORCE] = hold_force ? 1.0 : 0.0;
+    if (hold_force) {
+        /* as runtime.loop.held_config: the whole-run limit covers the hold and its retract (a
+         * hold of 60 s is not a procedure that failed to finish in 30 s) */
+        double longest = floor((duration_s + HM_RT_END_TIMEOUT_S) / ((double)HM_RT_PERIOD_NS * 1e-9) + 0.5);
+        if (longest > p.v[HM_P_PROCEDURE_TIMEOUT]) {
+            p.v[HM_P_PROCEDURE_TIMEOUT] = longest;
+        }
+    }
     memset(&address, 0, sizeof address);
     address.sin_family = AF_INET;
     {
