@@ -68,8 +68,8 @@ def finished(s: NDArray[np.float64]) -> bool:
     Returns
     -------
     bool
-        True once DONE or FAILED, unless a RETRACT is still short of its target or a
-        re-touch is to follow it.
+        True once DONE or FAILED, unless a RETRACT is still short of its target, a re-touch
+        is to follow it, or it runs with the force unknown (the controlled stop follows it).
     """
     step = int(s[STATE.procedure + steps.STATE.step])
     if step != steps.DONE and step != steps.FAILED:
@@ -80,6 +80,8 @@ def finished(s: NDArray[np.float64]) -> bool:
     if int(s[supervisor + sup.STATE.mode]) == sup.RETRACT:
         if s[STATE.procedure + steps.STATE.recovery] == steps.RECOVERY_PENDING:
             return False  # a re-touch is to follow (procedure.max_recoveries)
+        if not sup.force_known(s, supervisor):
+            return False  # done, the controlled stop follows (supervisor.retract_timed_out)
         reference = s[supervisor + sup.STATE.retract_reference]
         return reference <= s[supervisor + sup.STATE.retract_target]
     return True

@@ -689,6 +689,8 @@ def run_loop(
                     end_ns = now + 500_000_000  # let the safe state settle, then stop
                 elif now >= end_ns:
                     break
+            elif not hold_force and not ending:
+                end_ns = None  # not at rest after all: settle afresh, as the batch simulator
             if (now >= stop_at or (stop is not None and stop())) and not ending:
                 ending = True
                 end_ns = now + round(config.runtime.end_timeout_s * 1e9)

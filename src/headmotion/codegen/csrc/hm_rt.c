@@ -550,6 +550,8 @@ int main(int argc, char **argv)
             } else if (now >= end_at) {
                 break;
             }
+        } else if (!hold_force && !ending) {
+            end_at = -1; /* not at rest after all: settle afresh, as the batch simulator */
         }
         if ((now >= stop_at || stop_requested) && !ending) {
             ending = 3;
