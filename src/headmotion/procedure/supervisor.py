@@ -1154,9 +1154,9 @@ def retract_timed_out(
     (a stalled drive may recover): an unpowered USM holds, so disabling it against a head
     that moves would be worse. Unless the retract has reached the end of the travel by the
     encoder while the force still says the membrane: then the encoder is wrong, and the
-    controlled stop (open loop) is the way back. With the force unknown, a retract that has
-    reached its target by the encoder ends in the controlled stop too: holding a position on
-    the encoder alone is no safer than the unpowered USM's hold, and an encoder that drifts
+    controlled stop (open loop) is the way back. With the force unknown, a retract whose
+    reference has reached its target ends in the controlled stop too: holding that position
+    on the encoder alone is no safer than the unpowered USM's hold, and an encoder that drifts
     toward the device would make the hold creep into a membrane no reading can see (issue 16's
     drift-plus-dropout runs: 6 to 29 N over the next 10 s).
 
