@@ -21,26 +21,26 @@ from typing import Any
 def dispatchers(group: str) -> list[Any]:
     """The kernels ``group`` compiles (what :func:`cold_groups` checks)."""
     if group == "procedure":
-        from headmotion.sim.procedure import run_procedure, run_procedure_batch
+        from headmotion.procedure.controller import controller_sample
+        from headmotion.sim.plant import plant_period
+        from headmotion.sim.procedure import run_procedure
 
-        return [run_procedure, run_procedure_batch]
+        return [run_procedure, controller_sample, plant_period]
     if group == "codegen":
         from headmotion.codegen.verify import record
-        from headmotion.procedure.controller import controller_sample
 
-        return [record, controller_sample]
+        return [record]
     from headmotion.sim.kernel import run_batch, run_scenario
-    from headmotion.sim.plant import plant_period
+    from headmotion.sim.procedure import run_procedure_batch
 
-    return [run_scenario, run_batch, plant_period]
+    return [run_procedure_batch, run_scenario, run_batch]
 
 
 GROUPS = ("procedure", "batch", "codegen")
-"""Three groups of a similar compile time (2-3 minutes each, cold, on 2 cores). The procedure
-kernel and its batch go together: the batch calls the compiled procedure kernel, so compiled
-in one process it is compiled once (in two, each compiled it). The C export's check loop
-(``codegen.verify.record``, the controller and the rig inlined again) goes with the
-controller's own sample; two of its tests in two workers used to compile it at once."""
+"""The procedure and batch groups take about the same compile time (2-3 minutes each, cold, on
+2 cores); the C export's check loop (``codegen.verify.record``, the controller and the rig
+inlined again) about half that, and two of its tests in two workers used to compile it at
+once."""
 
 
 def cold_groups() -> list[str]:
@@ -59,27 +59,28 @@ def warm(group: str) -> None:
     config = load_config()
     motion = parse_head_motion(config.procedure.head_motion)
     if group == "procedure":
-        from headmotion.sim.procedure import ProcedureScenario, run_procedures, simulate_procedure
+        from headmotion.runtime.devicesim import SimDevice
+        from headmotion.runtime.loop import warm_up
+        from headmotion.sim.procedure import simulate_procedure
 
         simulate_procedure(config, Mode.FORCE_DOB, motion)
-        run_procedures(config, [ProcedureScenario.build(config, Mode.FORCE_DOB, motion)])
+        warm_up(config, Mode.FORCE_DOB)  # the controller's sample and the wire codec
+        device = SimDevice(config, motion)
+        device.open()
+        device.read(0)  # the rig's period
         return
     if group == "codegen":
         from headmotion.codegen.verify import record_scenario, scenarios
-        from headmotion.runtime.loop import warm_up
 
         record_scenario(config, Mode.FORCE_DOB, scenarios(0.1)[0], 0.1)
-        warm_up(config, Mode.FORCE_DOB)  # the controller's sample and the wire codec
         return
     from headmotion.cli import main
-    from headmotion.runtime.devicesim import SimDevice
+    from headmotion.sim.procedure import ProcedureScenario, run_procedures
     from headmotion.sim.scenario import simulate
     from tests.sweep.specs import SIMULATION, write
 
+    run_procedures(config, [ProcedureScenario.build(config, Mode.FORCE_DOB, motion)])
     simulate(config, Mode.FORCE_DOB, sine(0.1, 1.0), duration_s=0.1)
-    device = SimDevice(config, motion)
-    device.open()
-    device.read(0)  # the rig's period
     with tempfile.TemporaryDirectory() as folder:
         spec = write(Path(folder), SIMULATION)
         try:
