@@ -527,6 +527,14 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         c_runtime["targets"] = c_targets(c_runtime)
     flood_report = None
     if args.flood:
+        # the watchdog trips once the runtime stops commanding at the end of every run; when
+        # (device-sim's clock, from the pairing) and how long after the last command says
+        # whether it tripped in the run: the flood is over 1 + flood_s s in
+        trips = [
+            {"t_s": event["t_s"], "since_command_ms": event["since_command_ms"]}
+            for event in sim["events"]
+            if event.get("event") == "watchdog"
+        ]
         on_time = runtime["samples"] - runtime["packets"]["late"]
         flood_report = {
             "rate": args.flood,
@@ -535,17 +543,9 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
             "device_unknown_peer": (summary or {}).get("packets", {}).get("unknown_peer"),
             "on_time_percent": 100.0 * on_time / runtime["periods"] if runtime["periods"] else None,
             "watchdog_tripped": (summary or {}).get("watchdog_tripped"),
-            # the watchdog trips once the runtime stops commanding at the end of every run;
-            # when (device-sim's clock, from the pairing) and how long after the last command
-            # says whether it tripped in the run: the flood is over 1 + flood_s s in
-            "watchdog_trips": [
-                {"t_s": event["t_s"], "since_command_ms": event["since_command_ms"]}
-                for event in sim["events"]
-                if event.get("event") == "watchdog"
-            ],
+            "watchdog_trips": trips,
             "watchdog_tripped_before_the_end": any(
-                event.get("event") == "watchdog" and event["t_s"] < args.duration - 1.0
-                for event in sim["events"]
+                trip["t_s"] < args.duration - 1.0 for trip in trips
             ),
         }
     return {

@@ -304,18 +304,21 @@ class RunLog:
         while not self._stop.is_set():
             # on a fixed schedule, whatever the event rate: rows are encoded in between
             self._stop.wait(max(min(next_flush - time.monotonic(), 0.01), 0.0))
-            # every flush_s of the samples' own time, however far behind the writer is (a
-            # lock-step run goes faster than the wall clock, and one drain must not write more
-            # than a chunk's worth before it is closed), and every flush_s of wall time: the
-            # loss is bounded in both
-            while self._drain_rows(self.flushed + self._flush_rows):
-                self._flush()
+            # every flush_s of the samples' own time (the drain) and every flush_s of wall
+            # time: the loss is bounded in both
+            self._drain_in_chunks()
             if time.monotonic() >= next_flush:
                 self._flush()
                 next_flush = max(next_flush + self._flush_s, time.monotonic())
+        self._drain_in_chunks()
+        self._flush()
+
+    def _drain_in_chunks(self) -> None:
+        """Write the rows waiting, closing a chunk after every flush period of them, however
+        far behind the writer is: a lock-step run goes faster than the wall clock, and one
+        drain must not write more than a chunk's worth before it is closed."""
         while self._drain_rows(self.flushed + self._flush_rows):
             self._flush()
-        self._flush()
 
     def _drain_rows(self, limit: int) -> bool:
         """Encode the rows from ``written`` up to ``limit`` (or the head); whether a whole
